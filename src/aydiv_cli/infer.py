@@ -3,6 +3,7 @@
     result = predict_cache(model, cache, builder, classes, device, batch_size=4, workers=2)
     write_predictions(path, result.table, {...})          # aydiv_cli.predictions
     write_av2_feather(path2, result.table, result.frame_meta)
+    done = infer_run(RunDir.open("runs/x"), cache_dir, Output())   # what `aydiv infer` does
 
 Samples are not augmented, so predictions come out in the ego frame (DESIGN §3); boxes of an
 augmented sample are mapped back with `inv(T_aug_from_ego)` all the same. Frames are read and
@@ -16,6 +17,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -24,9 +26,12 @@ from torch.utils.data import DataLoader, Subset
 
 from aydiv_cli.atomic import atomic_path
 from aydiv_cli.cache import FrameCache
+from aydiv_cli.config.loader import LoadedPreset
+from aydiv_cli.console import Output
 from aydiv_cli.data.dataset import InferDataset, collate_infer, worker_init
 from aydiv_cli.model.batch import SampleBuilder, _transform_boxes
 from aydiv_cli.predictions import BoxTable
+from aydiv_cli.rundir import RunDir
 
 AV2_COLUMNS = (
     "log_id", "timestamp_ns", "category", "tx_m", "ty_m", "tz_m", "length_m", "width_m",
@@ -132,6 +137,78 @@ def predict_cache(
         table = BoxTable.empty()
     table = table.with_frames(list(meta))
     return InferResult(table, meta, n, seconds, model_s)
+
+
+@dataclass
+class RunInference:
+    """What `infer_run` did: one run's predictions of one split, written to `predictions`."""
+
+    result: InferResult
+    loaded: LoadedPreset
+    cache: FrameCache
+    role: str  # the split as asked (a role such as val, or a cache split name)
+    split: str  # the cache split
+    checkpoint: Path
+    checkpoint_state: dict
+    predictions: Path
+    device: torch.device
+
+
+def infer_run(
+    rundir: RunDir,
+    cache_dir: Path,
+    out: Output,
+    split: str | None = None,
+    checkpoint: Path | None = None,
+    target: Path | None = None,
+    device: str = "auto",
+    workers: int = 2,
+    batch_size: int | None = None,
+) -> RunInference:
+    """Predict a split (default: the preset's eval split) with a trained run's weights (default:
+    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT)."""
+    from aydiv_cli import metrics as M
+    from aydiv_cli.convert import ensure_split
+    from aydiv_cli.errors import UsageError
+    from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.predictions import write_predictions
+    from aydiv_cli.train import checkpoints as C
+    from aydiv_cli.train.distributed import resolve_device
+
+    loaded = rundir.load_preset()
+    p = loaded.preset
+    if p.model is None:
+        raise UsageError(f"{rundir.preset_file}: the preset has no model section")
+    role = split or p.eval.split
+    cache_split = M.resolve_split(loaded, role)
+    dev = resolve_device(device)
+    if checkpoint is None:
+        checkpoint = rundir.best_checkpoint
+        if not checkpoint.is_file():
+            checkpoint = rundir.last_checkpoint
+    ckpt = C.read(checkpoint)
+    cache = ensure_split(loaded, cache_dir, cache_split, out, str(rundir.preset_file))
+    model = build_detector(loaded)
+    C.load_model_state(model, ckpt, checkpoint, p, p.model)
+    model.to(dev)
+    builder = model.sample_builder_for(loaded, cache_dir, cache_split)
+    bs = batch_size or p.infer.batch_size
+    with out.progress(f"infer {cache_split}", len(cache), "frames") as bar:
+        res = predict_cache(
+            model, cache, builder, list(p.dataset.classes), dev, bs, workers,
+            amp=p.train.amp, on_batch=bar.advance,
+        )  # fmt: skip
+    target = target or rundir.predictions(role)
+    meta = {
+        "preset": p.name,
+        "preset_hash": loaded.hash,
+        "checkpoint": str(checkpoint),
+        "checkpoint_epoch": ckpt.get("epoch"),
+        "checkpoint_step": ckpt.get("global_step"),
+        "split": cache_split,
+    }
+    write_predictions(target, res.table, meta)
+    return RunInference(res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev)
 
 
 def merge_tables(tables: list[BoxTable]) -> BoxTable:

@@ -26,11 +26,9 @@ from aydiv_cli.atomic import write_json
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
 from aydiv_cli.config import loader
 from aydiv_cli.console import Output
-from aydiv_cli.convert import ensure_split
 from aydiv_cli.errors import UsageError
 from aydiv_cli.metrics.base import MetricStage
 from aydiv_cli.metrics.plots import write_plots
-from aydiv_cli.predictions import read_predictions, read_reference_gt
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
@@ -177,43 +175,20 @@ def eval_(
     elif metric is None:
         raise UsageError("--gt needs --metric waymo|av2|kitti (or a --preset that names one)")
 
-    if loaded is not None:
-        stage = M.metric_stage(loaded)
-        classes = loaded.preset.dataset.classes
-    else:
-        stage = _stage_from_raw(metric, cats, overrides)
-        classes = stage.labels()
-    predictions, pred_meta = read_predictions(pred, classes)
-    if gt is not None:
-        result = M.evaluate(loaded, read_reference_gt(gt), predictions, stage=stage)
-        gt_source, cache_split = str(gt), None
-    else:
-        cache_split = M.resolve_split(loaded, split)
-        cache = ensure_split(loaded, cache_dir, cache_split, out, preset_ref=preset)
-        result = M.evaluate_cache(loaded, cache, predictions, stage=stage, pred_source=str(pred))
-        gt_source = str(cache.path)
+    stage = (
+        M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
+    )
+    result, doc, n_pred = M.score_file(loaded, stage, pred, cache_dir, out, gt, split, preset)
     for key, _ in bounds:  # an unknown --fail-under key is a usage error, before any output
         result.value(key)
-
-    doc = result.to_json()
-    doc["inputs"] = {
-        "predictions": str(pred),
-        "predictions_metadata": pred_meta,
-        "ground_truth": gt_source,
-        "preset": loaded.preset.name if loaded else None,
-        "preset_hash": loaded.hash if loaded else None,
-        "split": cache_split,
-        "metric_config": stage.config.model_dump(mode="json"),
-    }
+    gt_source = doc["inputs"]["ground_truth"]
     for path in (metrics_path, out_file):
         if path is not None:
             write_json(path, doc)
     for table in stage.tables(result):
         out.show(table)
     name, value = result.headline
-    out.info(
-        f"{result.metric}: {name} = {value:.4f}  ({len(predictions)} predictions, {gt_source})"
-    )
+    out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions, {gt_source})")
     if plots is not None:
         written = write_plots(result.curves, plots)
         out.info(f"wrote {len(written)} PR curves to {plots}")

@@ -9,11 +9,9 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from aydiv_cli import metrics as M
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, DeviceOpt, JsonOpt, command
 from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
 from aydiv_cli.console import Output
-from aydiv_cli.convert import ensure_split
 from aydiv_cli.errors import UsageError
 from aydiv_cli.rundir import RunDir
 
@@ -78,52 +76,19 @@ def infer(
     json_mode: JsonOpt = False,
 ) -> None:
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
-    from aydiv_cli.infer import predict_cache, write_av2_feather
-    from aydiv_cli.model.detector import build_detector
-    from aydiv_cli.predictions import write_predictions
-    from aydiv_cli.train import checkpoints as C
+    from aydiv_cli.infer import infer_run, write_av2_feather
     from aydiv_cli.train import quiet_library_warnings
-    from aydiv_cli.train.distributed import resolve_device
 
     quiet_library_warnings()
     set_threads(threads)
     out = Output(json_mode)
     if fmt not in ("parquet", "av2"):
         raise UsageError(f"--format {fmt!r}: expected parquet or av2")
-    rundir = RunDir.open(run)
-    loaded = rundir.load_preset()
-    p = loaded.preset
-    if p.model is None:
-        raise UsageError(f"{rundir.preset_file}: the preset has no model section")
-    role = split or p.eval.split
-    cache_split = M.resolve_split(loaded, role)
-    dev = resolve_device(device)
-    if checkpoint is None:
-        checkpoint = rundir.best_checkpoint
-        if not checkpoint.is_file():
-            checkpoint = rundir.last_checkpoint
-    ckpt = C.read(checkpoint)
-    cache = ensure_split(loaded, cache_dir, cache_split, out, str(rundir.preset_file))
-    model = build_detector(loaded)
-    C.load_model_state(model, ckpt, checkpoint, p, p.model)
-    model.to(dev)
-    builder = model.sample_builder_for(loaded, cache_dir, cache_split)
-    bs = batch_size or p.infer.batch_size
-    with out.progress(f"infer {cache_split}", len(cache), "frames") as bar:
-        res = predict_cache(
-            model, cache, builder, list(p.dataset.classes), dev, bs, workers,
-            amp=p.train.amp, on_batch=bar.advance,
-        )  # fmt: skip
-    target = out_file or rundir.predictions(role)
-    meta = {
-        "preset": p.name,
-        "preset_hash": loaded.hash,
-        "checkpoint": str(checkpoint),
-        "checkpoint_epoch": ckpt.get("epoch"),
-        "checkpoint_step": ckpt.get("global_step"),
-        "split": cache_split,
-    }
-    write_predictions(target, res.table, meta)
+    done = infer_run(
+        RunDir.open(run), cache_dir, out, split, checkpoint, out_file, device, workers, batch_size
+    )
+    rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
+    checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
     written = {"predictions": str(target)}
     if fmt == "av2":
         feather = target.with_suffix(".feather")

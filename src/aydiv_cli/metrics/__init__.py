@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any, NamedTuple
 
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.config.loader import LoadedPreset
+from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError
 from aydiv_cli.metrics.base import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.groundtruth import FrameCameras, cameras_from_cache, gt_from_cache
@@ -36,6 +38,7 @@ __all__ = [
     "gt_from_cache",
     "metric_stage",
     "resolve_split",
+    "score_file",
 ]
 
 
@@ -99,3 +102,48 @@ def _cameras_for(stage: MetricStage, cache: FrameCache, pred: BoxTable) -> Frame
     if not stage.needs_cameras:
         return None
     return cameras_from_cache(cache, getattr(stage.config, "camera", None))
+
+
+class Scored(NamedTuple):
+    result: MetricResult
+    doc: dict[str, Any]  # what metrics.json holds
+    predictions: int  # boxes scored
+
+
+def score_file(
+    loaded: LoadedPreset | None,
+    stage: MetricStage,
+    pred: Path,
+    cache_dir: Path | None = None,
+    out: Output | None = None,
+    gt: Path | None = None,
+    split: str | None = None,
+    preset_ref: str | None = None,
+) -> Scored:
+    """Score a predictions file: against `gt` (reference-format Parquet) or else the ground
+    truth of the preset's cache split (generated first for synthetic sources). The document
+    is what `aydiv eval` writes to metrics.json: `result.to_json()` plus its `inputs`."""
+    from aydiv_cli.convert import ensure_split
+    from aydiv_cli.predictions import read_predictions, read_reference_gt
+
+    classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
+    predictions, pred_meta = read_predictions(pred, classes)
+    if gt is not None:
+        result = evaluate(loaded, read_reference_gt(gt), predictions, stage=stage)
+        gt_source, cache_split = str(gt), None
+    else:
+        cache_split = resolve_split(loaded, split)
+        cache = ensure_split(loaded, cache_dir, cache_split, out or Output(True), preset_ref)
+        result = evaluate_cache(loaded, cache, predictions, stage=stage, pred_source=str(pred))
+        gt_source = str(cache.path)
+    doc = result.to_json()
+    doc["inputs"] = {
+        "predictions": str(pred),
+        "predictions_metadata": pred_meta,
+        "ground_truth": gt_source,
+        "preset": loaded.preset.name if loaded else None,
+        "preset_hash": loaded.hash if loaded else None,
+        "split": cache_split,
+        "metric_config": stage.config.model_dump(mode="json"),
+    }
+    return Scored(result, doc, len(predictions))
