@@ -40,6 +40,7 @@ def _root(
 
 def _register() -> None:
     from aydiv_cli.cli import (
+        ablate_cmd,
         convert_cmd,
         depth_cmd,
         eval_cmd,
@@ -54,6 +55,7 @@ def _register() -> None:
     app.command("train", epilog=train_cmd.EXAMPLE)(train_cmd.train)
     app.command("infer", epilog=infer_cmd.EXAMPLE)(infer_cmd.infer)
     app.command("eval", epilog=eval_cmd.EXAMPLE)(eval_cmd.eval_)
+    app.command("ablate", epilog=ablate_cmd.EXAMPLE)(ablate_cmd.ablate)
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
 

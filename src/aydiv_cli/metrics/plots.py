@@ -1,4 +1,4 @@
-"""PR-curve pictures drawn with OpenCV (no plotting library needed)."""
+"""Charts drawn with OpenCV (no plotting library needed): PR curves, grouped bar charts."""
 
 from __future__ import annotations
 
@@ -67,15 +67,88 @@ def safe_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "curve"
 
 
+def write_png(path: str | os.PathLike, img: np.ndarray) -> Path:
+    """Encode a BGR picture as PNG and write it atomically."""
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 BGR image
+        raise RuntimeError("PNG encoding failed")
+    write_bytes(path, buf.tobytes())
+    return Path(path)
+
+
 def write_plots(curves: dict[str, Curve], out_dir: str | os.PathLike) -> list[Path]:
     """One PNG per curve, `<out_dir>/pr_<key>.png`, written atomically; returns the paths."""
     out_dir = Path(out_dir)
-    paths = []
-    for key, curve in curves.items():
-        ok, buf = cv2.imencode(".png", render(curve))
-        if not ok:  # pragma: no cover - OpenCV always encodes a uint8 BGR image
-            raise RuntimeError("PNG encoding failed")
-        path = out_dir / f"pr_{safe_stem(key)}.png"
-        write_bytes(path, buf.tobytes())
-        paths.append(path)
-    return paths
+    return [
+        write_png(out_dir / f"pr_{safe_stem(key)}.png", render(curve))
+        for key, curve in curves.items()
+    ]
+
+
+def _nice_top(v: float) -> float:
+    """The smallest 1, 2 or 5 times a power of ten at or above v (v > 0)."""
+    exp = 10.0 ** np.floor(np.log10(v))
+    return float(next(m * exp for m in (1, 2, 5, 10) if m * exp >= v * (1 - 1e-9)))
+
+
+def render_bars(
+    title: str,
+    groups: list[str],
+    series: list[str],
+    values: np.ndarray,
+    errors: np.ndarray | None = None,
+    y_label: str = "",
+) -> np.ndarray:
+    """A grouped bar chart: one group per `groups` entry, one bar per series, (G, S) values
+    (NaN: no bar), optional symmetric error bars; y from 0 to a round number above the top."""
+    values = np.asarray(values, np.float64).reshape(len(groups), len(series))
+    errors = None if errors is None else np.asarray(errors, np.float64).reshape(values.shape)
+    gap = 26
+    w = max(W, LEFT + RIGHT + (18 * len(series) + gap) * len(groups) + gap)
+    h = H
+    group_w = (w - LEFT - RIGHT - gap) // max(1, len(groups))  # the groups fill the width
+    bar_w = min(40, (group_w - gap) // max(1, len(series)))
+    img = np.full((h, w, 3), 255, np.uint8)
+    tops = values + (np.nan_to_num(errors) if errors is not None else 0)
+    finite = tops[np.isfinite(tops)]
+    top = _nice_top(float(finite.max())) if finite.size and finite.max() > 0 else 1.0
+    plot_h = h - TOP - BOTTOM - 20
+
+    def y_of(v):
+        return int(round(h - BOTTOM - np.clip(v / top, 0, 1) * plot_h))
+
+    for t in np.linspace(0, top, 6):
+        y = y_of(t)
+        cv2.line(img, (LEFT, y), (w - RIGHT, y), (230, 230, 230), 1)
+        cv2.putText(img, f"{t:.3g}", (8, y + 4), FONT, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
+    cv2.line(img, (LEFT, h - BOTTOM), (w - RIGHT, h - BOTTOM), (0, 0, 0), 1)
+    cv2.line(img, (LEFT, TOP + 20), (LEFT, h - BOTTOM), (0, 0, 0), 1)
+    cv2.putText(img, title, (LEFT, 30), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    if y_label:
+        cv2.putText(img, y_label, (5, TOP + 10), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for g, name in enumerate(groups):
+        x0 = LEFT + gap + g * group_w + (group_w - gap - bar_w * len(series)) // 2
+        for s in range(len(series)):
+            v = values[g, s]
+            if not np.isfinite(v):
+                continue
+            colour = COLOURS[s % len(COLOURS)]
+            x = x0 + s * bar_w
+            cv2.rectangle(img, (x, y_of(v)), (x + bar_w - 3, h - BOTTOM), colour, -1)
+            if errors is not None and np.isfinite(errors[g, s]) and errors[g, s] > 0:
+                xc, lo, hi = x + (bar_w - 3) // 2, y_of(v - errors[g, s]), y_of(v + errors[g, s])
+                cv2.line(img, (xc, lo), (xc, hi), (0, 0, 0), 1)
+                cv2.line(img, (xc - 3, lo), (xc + 3, lo), (0, 0, 0), 1)
+                cv2.line(img, (xc - 3, hi), (xc + 3, hi), (0, 0, 0), 1)
+        label = name if len(name) <= 16 else name[:15] + "~"
+        (tw, _), _ = cv2.getTextSize(label, FONT, 0.4, 1)
+        xl = x0 + (bar_w * len(series)) // 2 - tw // 2
+        crowded = max(cv2.getTextSize(n, FONT, 0.4, 1)[0][0] for n in groups) > group_w - 4
+        yl = h - BOTTOM + 18 + 16 * (g % 2 if crowded else 0)  # long names: alternate rows
+        cv2.putText(img, label, (xl, yl), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for s, name in enumerate(series):
+        lx = w - RIGHT - 150 - 110 * (len(series) - 1 - s)
+        colour = COLOURS[s % len(COLOURS)]
+        cv2.rectangle(img, (lx, TOP - 8), (lx + 14, TOP + 4), colour, -1)
+        cv2.putText(img, name, (lx + 20, TOP + 4), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
