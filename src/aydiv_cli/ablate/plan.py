@@ -9,7 +9,9 @@ Everything that can be checked without training is checked here, for every row, 
 row trains: the overrides (against the preset's models), the stage combination (the
 detector is built once per row), a learned-depth checkpoint the row names, a frame cache a
 real dataset needs, and run directories that hold a run of another preset. All problems
-come back together as one UsageError (exit 2), each line naming its row and key.
+come back together as one UsageError (exit 2), each line naming its row and key. Missing
+frame caches of a real dataset are listed in `Plan.missing_data` (a DataError, exit 1, when
+the plan is run).
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ class Plan:
     seeds: int
     selected: list[str]  # rows to run now (--only), in matrix order
     runs: list[RunSpec] = field(default_factory=list)
+    missing_data: list[str] = field(default_factory=list)  # frame caches a real dataset lacks
 
     @property
     def reference(self) -> str:
@@ -319,7 +322,7 @@ def build_plan(
             problems.append(f"row {row}: depth.method.config.checkpoint: {own_ckpt} does not exist")
             continue
         if cache_dir is not None:
-            _check_cache(loaded, cache_dir, problems, caches_seen)
+            _check_cache(loaded, cache_dir, plan.missing_data, caches_seen)
         base_seed = loaded.preset.train.seed
         base_depth_seed = loaded.preset.depth.train.seed
         for k in range(seeds):

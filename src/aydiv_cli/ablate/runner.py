@@ -15,11 +15,14 @@ Training runs in this process through `train.engine.train`, or, with `nproc_per_
 `torchrun --standalone --nproc_per_node N -m aydiv_cli train ...` (the child gets SIGTERM
 if this process dies, and writes a resumable checkpoint). Inference and evaluation are
 `infer.infer_run` and `metrics.score_file`, the same code as `aydiv infer` / `aydiv eval`,
-and metrics.json is the document `aydiv eval --run` writes. Ctrl-C (or SIGTERM) stops the
-current training at the next step with a resumable checkpoint and ends the ablation (exit
-130). A run that fails (e.g. diverges) is reported and the others still run; the ablation
-then exits non-zero. A learned depth network a row needs is trained (or resumed) with
-`depth.train.train_depth` just before the first run that needs it.
+and metrics.json is the document `aydiv eval --run` writes. Every row is scored with its
+final weights (`last.pt`), not the `best.pt` of training-time validation: that choice is
+made on the very split being scored, and every row gets the same schedule anyway.
+
+Ctrl-C (or SIGTERM) stops the current training at the next step with a resumable
+checkpoint and ends the ablation (exit 130). A run that fails (e.g. diverges) is reported,
+the others still run, and the ablation then exits non-zero. A learned depth network a row
+needs is trained (or resumed) with `depth.train.train_depth` just before its first run.
 """
 
 from __future__ import annotations
@@ -108,9 +111,15 @@ class _RowOutput(Output):
     """What train / infer / eval print while a run of the ablation works: their messages as
     usual, their progress into the run's live-table cell."""
 
-    def __init__(self, json_mode: bool, res: RunResult):
+    def __init__(self, json_mode: bool, res: RunResult, label: str):
         super().__init__(json_mode)
-        self.res = res
+        self.res, self.label = res, label
+
+    def info(self, message: str) -> None:
+        super().info(f"[{self.label}] {message}")
+
+    def warn(self, message: str) -> None:
+        super().warn(f"[{self.label}] {message}")
 
     @contextlib.contextmanager
     def progress(self, description: str, total: int | None, unit: str = "it"):
@@ -132,6 +141,7 @@ class Ablation:
         self.columns = report.columns_for(plan.runs[0].loaded)
         self.depth_done: dict[str, dict] = {}
         self.live: Live | None = None
+        self.shown_live = False  # the live table was on the terminal (its last frame stays)
 
     # -- bookkeeping ------------------------------------------------------------------------
 
@@ -255,6 +265,8 @@ class Ablation:
     # -- running ------------------------------------------------------------------------------
 
     def run(self) -> dict[str, Any]:
+        if self.plan.missing_data:
+            raise DataError("\n".join(self.plan.missing_data))
         self._scan()
         todo = [
             s
@@ -264,6 +276,7 @@ class Ablation:
             if s.seed_index == k
         ]
         live = Live(self, console=stderr, refresh_per_second=2) if self.out.show_progress else None
+        self.shown_live = live is not None
         failures: list[AydivError] = []
         with live if live is not None else contextlib.nullcontext():
             self.live = live
@@ -313,7 +326,7 @@ class Ablation:
 
     def _run_one(self, spec: RunSpec, res: RunResult) -> None:
         res.status, res.started, res.error = "running", time.perf_counter(), None
-        out = _RowOutput(self.opts.json_mode, res)
+        out = _RowOutput(self.opts.json_mode, res, spec.label)
         if spec.depth is not None:
             self._depth(spec.depth, res, out)
         record = self._record(spec)
@@ -411,7 +424,7 @@ class Ablation:
                 line = line.rstrip()
                 if line:
                     tail.append(line)
-                    out.info(f"[{spec.label}] {line}")
+                    out.info(line)
 
         reader = threading.Thread(target=relay, daemon=True)
         reader.start()
@@ -443,8 +456,9 @@ class Ablation:
 
         rundir = RunDir(spec.run_dir)
         done = infer_run(
-            rundir, self.opts.cache_dir, out, device=self.opts.device, workers=self.opts.workers
-        )
+            rundir, self.opts.cache_dir, out, checkpoint=rundir.last_checkpoint,
+            device=self.opts.device, workers=self.opts.workers,
+        )  # fmt: skip
         loaded = done.loaded
         if loaded.hash != spec.hash:
             raise DataError(

@@ -146,7 +146,8 @@ def ablate(
     if json_mode:
         out.result(doc)
     else:
-        out.show(ablation.__rich__())
+        if not ablation.shown_live:
+            out.show(ablation.__rich__())
         out.info(f"wrote {', '.join(doc['files'].values())}")
 
 
@@ -202,5 +203,12 @@ def _show_plan(plan, out: Output) -> None:
     out.show(t)
     if plan.global_overrides:
         out.info("global overrides (every row, first): " + " ".join(plan.global_overrides))
-    n = sum(1 for r in plan.runs if r.row in plan.selected and r.shared_with is None)
-    out.info(f"{len(plan.runs)} runs checked; {n} selected; nothing trained (--dry-run)")
+    for line in plan.missing_data:
+        out.warn(line)
+    chosen = [r for r in plan.runs if r.row in plan.selected]
+    shared = sum(1 for r in chosen if r.shared_with is not None)
+    out.info(
+        f"{len(plan.runs)} runs checked; {len(chosen) - shared} to run"
+        + (f" ({shared} more share another row's preset)" if shared else "")
+        + "; nothing trained (--dry-run)"
+    )
