@@ -331,7 +331,7 @@ def build_plan(
             if needs_depth and own_ckpt is None:
                 texts.append(f"depth.train.seed={base_depth_seed + k}")
                 seeded = copy.deepcopy(data)
-                _apply(seeded, texts, row, problems)
+                _apply(seeded, texts[len(row_texts) :], row, problems)
                 pre = _validate(seeded, row, problems)
                 if pre is None:
                     continue

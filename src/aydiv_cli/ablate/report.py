@@ -296,8 +296,9 @@ def chart(doc: dict, columns: Columns) -> np.ndarray:
     )
 
 
-def write_all(out: Path, doc: dict, columns: Columns, tables) -> dict[str, str]:
-    """The four files, each written atomically; returns their paths."""
+def write_all(out: Path, doc: dict, columns: Columns, tables) -> dict[str, Any]:
+    """The four files, each written atomically; returns the document as ablation.json holds
+    it (strict JSON: NaN as null)."""
     from aydiv_cli.metrics.plots import write_png
 
     paths = {name: out / name for name in FILES}
@@ -305,5 +306,6 @@ def write_all(out: Path, doc: dict, columns: Columns, tables) -> dict[str, str]:
     write_text(paths["ablation.md"], markdown(doc, columns, tables))
     write_text(paths["ablation.csv"], csv_text(doc, columns))
     write_png(paths["ablation.png"], chart(doc, columns))
-    write_json(paths["ablation.json"], finite(json.loads(json.dumps(doc, default=str))))
-    return doc["files"]
+    clean = finite(json.loads(json.dumps(doc, default=str)))
+    write_json(paths["ablation.json"], clean)
+    return clean

@@ -214,9 +214,7 @@ class Ablation:
         return report.build_document(self.plan, view, self.columns, extra)
 
     def write_reports(self) -> dict[str, Any]:
-        doc = self.document()
-        report.write_all(self.plan.out, doc, self.columns, self.tables())
-        return doc
+        return report.write_all(self.plan.out, self.document(), self.columns, self.tables())
 
     def tables(self) -> list[tuple[str, list[str], str]]:
         m = self.plan.matrix
