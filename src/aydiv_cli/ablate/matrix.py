@@ -144,9 +144,7 @@ def load_matrix(ref: str) -> tuple[Matrix, Path]:
     except OSError as e:
         raise UsageError(f"{path}: cannot read the matrix ({e.strerror})") from None
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" line {mark.line + 1}:" if mark is not None else ""
-        raise UsageError(f"{path}:{where} not valid YAML ({getattr(e, 'problem', e)})") from None
+        raise loader.yaml_problem(path, e) from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: a matrix is a YAML mapping with `rows:` at the top level")
     problems = _duplicates(node) if node is not None else []

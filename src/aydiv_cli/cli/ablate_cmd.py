@@ -13,11 +13,12 @@ from aydiv_cli.cli.common import (
     CacheDirOpt,
     DeviceOpt,
     JsonOpt,
+    LoaderWorkersOpt,
     PresetOpt,
     SetOpt,
     command,
 )
-from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
+from aydiv_cli.cli.train_cmd import MaxMinutesOpt, ThreadsOpt, set_threads
 from aydiv_cli.console import Output
 
 EXAMPLE = (
@@ -79,23 +80,10 @@ def ablate(
             help="train each row under torchrun with N processes (e.g. one per GPU)",
         ),
     ] = None,
-    max_minutes: Annotated[
-        float | None,
-        typer.Option(
-            "--max-minutes",
-            min=0.0,
-            metavar="M",
-            help="per row and seed: stop its training after M minutes, then infer and eval",
-        ),
-    ] = None,
+    max_minutes: MaxMinutesOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
-    workers: Annotated[
-        int,
-        typer.Option(
-            "--workers", min=0, metavar="N", help="DataLoader worker processes (0: in-process)"
-        ),
-    ] = 2,
+    workers: LoaderWorkersOpt = 2,
     threads: ThreadsOpt = 1,
     json_mode: JsonOpt = False,
 ) -> None:

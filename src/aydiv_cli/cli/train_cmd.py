@@ -27,6 +27,16 @@ EXAMPLE = (
     "multi-GPU: torchrun --nproc_per_node 4 -m aydiv_cli train --preset waymo --out runs/w"
 )
 
+MaxMinutesOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--max-minutes",
+        min=0.0,
+        metavar="M",
+        help="stop training (resumably) after M minutes (ablate: per row and seed, then infer "
+        "and eval)",
+    ),
+]
 ThreadsOpt = Annotated[
     int,
     typer.Option(
@@ -88,15 +98,7 @@ def train(
             help="stop (resumably) once N steps are done in total; the schedule is unchanged",
         ),
     ] = None,
-    max_minutes: Annotated[
-        float | None,
-        typer.Option(
-            "--max-minutes",
-            min=0.0,
-            metavar="M",
-            help="stop (resumably) after M minutes of training",
-        ),
-    ] = None,
+    max_minutes: MaxMinutesOpt = None,
     json_mode: JsonOpt = False,
 ) -> None:
     """Train a detector: checkpoints, metrics.jsonl and validation in the run directory.

@@ -75,15 +75,20 @@ def find_preset(ref: str, relative_to: Path | None = None) -> Path:
     )
 
 
+def yaml_problem(path: Path, e: yaml.YAMLError) -> UsageError:
+    """One line for a YAML syntax error: the file, the line when known, the problem."""
+    mark = getattr(e, "problem_mark", None)
+    where = f" line {mark.line + 1}:" if mark is not None else ""
+    return UsageError(f"{path}:{where} not valid YAML ({getattr(e, 'problem', None) or e})")
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text())
     except OSError as e:
         raise UsageError(f"{path}: cannot read preset ({e.strerror})") from None
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise UsageError(f"{path}:{where}: not valid YAML ({getattr(e, 'problem', e)})") from None
+        raise yaml_problem(path, e) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
