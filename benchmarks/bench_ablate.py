@@ -6,15 +6,16 @@
 
 1. Sizes the schedule once for all rows: a few training steps of the matrix's reference row
    (`--probe-steps`, after a warm-up step) give seconds per step, and `train.epochs` becomes
-   the whole epochs that fit `--budget-min` (at least one; `--epochs E` skips the probe).
+   the nearest whole number of epochs to `--budget-min` (budget.py; `--epochs E` skips the
+   probe).
    Every row trains this same schedule on the same data and seeds (a fair comparison),
 2. runs `aydiv ablate`'s engine with `--max-minutes budget` per row as a hard cap (a row
    slower than the reference is cut there and says `stopped: budget`), validation off,
    `--threads` torch threads,
 3. prints one JSON line per row: APH L2 per class and mAPH L2 (mean, std over seeds), the
-   drop against the reference, steps done, how training stopped, training seconds and
-   frames/s; a last `ablate-summary` line with the budget and the ablation files written
-   into `--out` (ablation.md / .csv / .json / .png).
+   change against the reference row (`minus_reference`), steps done, how training stopped,
+   training seconds and frames/s; a last `ablate-summary` line with the budget and the
+   ablation files written into `--out` (ablation.md / .csv / .json / .png).
 
 The learned depth network of the `depth_learned` row trains before that row, outside the
 row's budget (its `depth.train.steps`); its time shows in that row's `seconds`.
@@ -25,8 +26,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from budget import fit_epochs  # noqa: E402
 
 
 def emit(rec: dict) -> None:
@@ -54,7 +59,7 @@ def probe_epochs(args, matrix, base: list[str]) -> tuple[int, float, int]:
     s = run(resume=True, max_steps=1 + args.probe_steps)
     per_step = (time.perf_counter() - t) / args.probe_steps
     shutil.rmtree(out, ignore_errors=True)
-    epochs = max(1, int(60.0 * args.budget_min / (per_step * s.steps_per_epoch)))
+    epochs = fit_epochs(args.budget_min, per_step, s.steps_per_epoch)
     return epochs, per_step, s.steps_per_epoch
 
 
@@ -119,7 +124,8 @@ def main() -> None:
             "shared_with": runs[0]["shared_with"],  # the same resolved preset: the same runs
             "APH_L2": {labels[k]: {"mean": r4(a["mean"]), "std": r4(a["std"])}
                        for k, a in row["aggregate"].items()},
-            "drop": {labels[k]: r4(d["mean"]) for k, d in row["drop"].items()},
+            # row minus the reference row at the same seed, mean over seeds (negative: worse)
+            "minus_reference": {labels[k]: r4(d["mean"]) for k, d in row["drop"].items()},
             "steps": [t.get("global_step") for t in trains],
             "stopped": [t.get("stopped") for t in trains],
             "train_seconds": [round(t.get("seconds", 0.0), 1) for t in trains],

@@ -8,7 +8,7 @@ For each variant (`full`: the preset's AYDIV model; `lidar`: image backbone, SFF
 roi_fusion off, everything else equal) it
 
 1. times a few training steps (`--probe-steps`, after one warm-up step) to size the one-cycle
-   schedule: `train.epochs` = the whole epochs that fit the budget (at least one),
+   schedule: `train.epochs` = the nearest whole number of epochs to the budget (budget.py),
 2. trains with `aydiv train`'s engine under `--max-minutes budget` (validation off; data
    loaded in the training process unless `--workers`), `--threads` torch threads (1: one core),
 3. predicts the val split and scores it with the preset's metric,
@@ -32,6 +32,9 @@ import time
 from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from budget import fit_epochs  # noqa: E402
 
 VARIANTS = {
     "full": [],
@@ -76,8 +79,7 @@ def run_variant(args, name: str) -> dict:
     probe = _train(loader.load(args.preset, base), out / "probe", args.cache_dir, args.workers,
                    resume=True, max_steps=1 + args.probe_steps)  # fmt: skip
     s_step = (time.perf_counter() - t0) / args.probe_steps
-    budget_s = 60.0 * args.budget_min
-    epochs = max(1, int(budget_s / (s_step * probe.steps_per_epoch)))
+    epochs = fit_epochs(args.budget_min, s_step, probe.steps_per_epoch)
     loaded = loader.load(args.preset, [*base, f"train.epochs={epochs}"])
     s = _train(loaded, out / "run", args.cache_dir, args.workers, max_minutes=args.budget_min)
 
@@ -86,7 +88,8 @@ def run_variant(args, name: str) -> dict:
     C.load_model_state(model, C.read(out / "run/checkpoints/last.pt"), "last.pt", p, p.model)
     split = M.resolve_split(loaded, "val")
     cache = ensure_split(loaded, Path(args.cache_dir), split, Output(json_mode=True))
-    res = predict_cache(model, cache, model.sample_builder(), list(p.dataset.classes),
+    builder = model.sample_builder_for(loaded, Path(args.cache_dir), split)  # the preset's depth
+    res = predict_cache(model, cache, builder, list(p.dataset.classes),
                         torch.device("cpu"), p.infer.batch_size, args.workers)  # fmt: skip
     result = M.evaluate_cache(loaded, cache, res.table)
     m = result.metrics
@@ -144,14 +147,13 @@ def compare(full: dict, lidar: dict) -> dict:
 
 def waymo_size(args) -> dict:
     """One training step and one inference of a Waymo-sized frame (waymo preset's model)."""
+    from bench_model import waymo_like_frame
+
     from aydiv_cli.config import loader
     from aydiv_cli.data.augment import world_transform
     from aydiv_cli.data.config import WorldAugConfig
     from aydiv_cli.model.batch import collate
     from aydiv_cli.model.detector import build_detector
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from bench_model import waymo_like_frame
 
     raw = loader.load_raw("waymo")
     raw["source"] = {"name": "synth"}  # the waymo source stage is not needed to build the model
