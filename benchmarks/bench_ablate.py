@@ -6,7 +6,7 @@
 
 1. Sizes the schedule once for all rows: a few training steps of the matrix's reference row
    (`--probe-steps`, after a warm-up step) give seconds per step, and `train.epochs` becomes
-   the nearest whole number of epochs to `--budget-min` (budget.py; `--epochs E` skips the
+   the nearest whole number of epochs to `--budget-min` (benchkit.py; `--epochs E` skips the
    probe).
    Every row trains this same schedule on the same data and seeds (a fair comparison),
 2. runs `aydiv ablate`'s engine with `--max-minutes budget` per row as a hard cap (a row
@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from budget import fit_epochs  # noqa: E402
+from benchkit import fit_epochs  # noqa: E402
 
 
 def emit(rec: dict) -> None:

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import numpy as np
 import torch
+from benchkit import best_time
 
 from aydiv_cli import geometry as G
 
@@ -24,22 +24,6 @@ def boxes(rng, n, spread):
     b[:, 3:6] = rng.uniform(0.5, 5.0, (n, 3))
     b[:, 6] = rng.uniform(-np.pi, np.pi, n)
     return b
-
-
-def timeit(fn, device, repeat):
-    def sync():
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-
-    fn()
-    sync()
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        sync()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 def emit(**kw):
@@ -66,7 +50,7 @@ def main() -> None:
     a, b = boxes(rng, n, 2.0), boxes(rng, n, 2.0)
     ta, tb = T(a), T(b)
     for name, fn in (("bev_iou_aligned", G.bev_iou_aligned), ("iou3d_aligned", G.iou3d_aligned)):
-        s, _ = timeit(lambda fn=fn: fn(ta, tb), dev, rep)
+        s, _ = best_time(lambda fn=fn: fn(ta, tb), dev, rep)
         emit(bench=name, impl="aydiv", scene="overlapping", pairs=n, seconds=s,
              pairs_per_s=n / s, **common)  # fmt: skip
 
@@ -82,7 +66,7 @@ def main() -> None:
         inter = shapely.area(shapely.intersection(pa, pb))
         return inter / (shapely.area(pa) + shapely.area(pb) - inter)
 
-    s, _ = timeit(shp, "cpu", rep)
+    s, _ = best_time(shp, "cpu", rep)
     emit(bench="bev_iou_aligned", impl="shapely", scene="overlapping", pairs=m, seconds=s,
          pairs_per_s=m / s, device="cpu", dtype="float64")  # fmt: skip
 
@@ -90,10 +74,10 @@ def main() -> None:
     for scene, nb, spread in (("dense", 1000 // k, 2.0), ("scene", 4000 // k, 50.0)):
         pa, pb = T(boxes(rng, nb, spread)), T(boxes(rng, nb, spread))
         for name, fn in (("bev_iou", G.bev_iou), ("iou3d", G.iou3d)):
-            s, _ = timeit(lambda fn=fn, pa=pa, pb=pb: fn(pa, pb), dev, rep)
+            s, _ = best_time(lambda fn=fn, pa=pa, pb=pb: fn(pa, pb), dev, rep)
             emit(bench=name, impl="aydiv", scene=scene, n=nb, m=nb, pairs=nb * nb, seconds=s,
                  pairs_per_s=nb * nb / s, **common)  # fmt: skip
-        s, _ = timeit(lambda pa=pa, pb=pb: G.nearest_bev_iou(pa, pb), dev, rep)
+        s, _ = best_time(lambda pa=pa, pb=pb: G.nearest_bev_iou(pa, pb), dev, rep)
         emit(bench="nearest_bev_iou", impl="aydiv", scene=scene, n=nb, m=nb, pairs=nb * nb,
              seconds=s, pairs_per_s=nb * nb / s, **common)  # fmt: skip
 
@@ -108,7 +92,9 @@ def main() -> None:
             bx[:, 6] = obj[:, 6] + rng.normal(0, 0.1, nn)
         tbx, ts = T(bx), T(rng.uniform(0, 1, nn))
         for thr in (0.7, 0.1):
-            s, kept = timeit(lambda tbx=tbx, ts=ts, thr=thr: G.rotated_nms(tbx, ts, thr), dev, rep)
+            s, kept = best_time(
+                lambda tbx=tbx, ts=ts, thr=thr: G.rotated_nms(tbx, ts, thr), dev, rep
+            )
             emit(bench="rotated_nms", impl="aydiv", scene=scene, boxes=nn, iou_threshold=thr,
                  kept=int(kept.numel()), seconds=s, **common)  # fmt: skip
 
@@ -119,7 +105,7 @@ def main() -> None:
     dist = T(np.tile([-0.3, 0.1, 1e-3, -5e-4, -0.02], (c, 1)))
     Tm = np.tile(np.eye(4), (c, 1, 1))
     Tm[:, :3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]
-    s, _ = timeit(lambda: G.project_points(pts, K, dist, T(Tm), 1920, 1280), dev, rep)
+    s, _ = best_time(lambda: G.project_points(pts, K, dist, T(Tm), 1920, 1280), dev, rep)
     emit(bench="project_points", impl="aydiv", points=npts, cameras=c, seconds=s,
          points_per_s=npts * c / s, **common)  # fmt: skip
 

@@ -14,40 +14,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import time
 
 import torch
+from benchkit import best_time
 
 from aydiv_cli import registry
+from aydiv_cli.model.image.common import TINY_CONFIGS
 from aydiv_cli.model.interfaces import CameraBatch
-
-TINY = {"embed_dim": 16, "heads": 2, "window": 4, "depths": [2, 2], "out_channels": 16}
-TINY_BY_NAME = {
-    "gcfat": {**TINY, "depth_dim": 8},
-    "gcvit": TINY,
-    "swinv2": TINY,
-    "conv": {k: TINY[k] for k in ("embed_dim", "depths", "out_channels")},
-}
 
 
 def emit(**kw):
     print(json.dumps(kw), flush=True)
-
-
-def timeit(fn, device: str, repeat: int) -> float:
-    def sync():
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-
-    fn()
-    sync()
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        sync()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def n_params(m: torch.nn.Module) -> int:
@@ -92,7 +69,7 @@ def bench_backbones(args, common) -> None:
             for which in configs:
                 if which == "tiny" and w * h > 512 * 256:
                     continue
-                cfg = TINY_BY_NAME[name] if which == "tiny" else {}
+                cfg = TINY_CONFIGS[name] if which == "tiny" else {}
                 torch.manual_seed(0)
                 model = registry.create("image_backbone", name, cfg).build()
                 model = model.to(args.device).eval()
@@ -106,7 +83,7 @@ def bench_backbones(args, common) -> None:
                 rec = {"bench": "image_backbone", "name": name, "config": which, "input": size}
                 reset_peak(args.device)
                 try:
-                    t = timeit(run, args.device, args.repeat)
+                    t, _ = best_time(run, args.device, args.repeat)
                     out = run()
                     rec.update(
                         params=n_params(model),
@@ -141,7 +118,7 @@ def bench_sffa(args, common) -> None:
             return sffa(feats, xyz, batch, image, cams)
 
     reset_peak(args.device)
-    t = timeit(run, args.device, args.repeat)
+    t, _ = best_time(run, args.device, args.repeat)
     _, visible = run()
     emit(
         bench="sffa",

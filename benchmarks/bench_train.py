@@ -8,7 +8,7 @@ For each variant (`full`: the preset's AYDIV model; `lidar`: image backbone, SFF
 roi_fusion off, everything else equal) it
 
 1. times a few training steps (`--probe-steps`, after one warm-up step) to size the one-cycle
-   schedule: `train.epochs` = the nearest whole number of epochs to the budget (budget.py),
+   schedule: `train.epochs` = the nearest whole number of epochs to the budget (benchkit.py),
 2. trains with `aydiv train`'s engine under `--max-minutes budget` (validation off; data
    loaded in the training process unless `--workers`), `--threads` torch threads (1: one core),
 3. predicts the val split and scores it with the preset's metric,
@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from budget import fit_epochs  # noqa: E402
+from benchkit import fit_epochs  # noqa: E402
 
 VARIANTS = {
     "full": [],

@@ -8,23 +8,16 @@ from pydantic import ValidationError
 
 from aydiv_cli import registry
 from aydiv_cli.model.attention import WindowAttention
-from aydiv_cli.model.image.common import resize_to_grid
+from aydiv_cli.model.image.common import TINY_CONFIGS, resize_to_grid
 from aydiv_cli.model.image.gcvit import GlobalQuery, normalise_depth
 from aydiv_cli.model.interfaces import ImageBackbone
 
-TINY = {"embed_dim": 16, "heads": 2, "window": 4, "depths": [2, 2], "out_channels": 16}
-TINY_BY_NAME = {
-    "gcfat": {**TINY, "depth_dim": 8},
-    "gcvit": TINY,
-    "swinv2": TINY,
-    "conv": {k: TINY[k] for k in ("embed_dim", "depths", "out_channels")},
-}
 DEPTH_USERS = {"gcfat": True, "gcvit": False, "swinv2": False, "conv": False}
 
 
 def _build(name: str, **over) -> ImageBackbone:
     torch.manual_seed(0)
-    return registry.create("image_backbone", name, {**TINY_BY_NAME[name], **over}).build()
+    return registry.create("image_backbone", name, {**TINY_CONFIGS[name], **over}).build()
 
 
 def _inputs(n=2, h=128, w=256, seed=0):

@@ -22,6 +22,15 @@ from torch import nn
 from aydiv_cli.model.attention import WindowAttention
 from aydiv_cli.registry import StageConfig
 
+_TINY = {"embed_dim": 16, "heads": 2, "window": 4, "depths": [2, 2], "out_channels": 16}
+#: toy configs of every backbone (synth-tiny's GCFAT sizes), for tests and benchmarks
+TINY_CONFIGS: dict[str, dict] = {
+    "gcfat": {**_TINY, "depth_dim": 8},
+    "gcvit": _TINY,
+    "swinv2": _TINY,
+    "conv": {k: _TINY[k] for k in ("embed_dim", "depths", "out_channels")},
+}
+
 
 class BackboneSizeConfig(StageConfig):
     """Sizes every image backbone shares (defaults: the paper's GCFAT, C = 64)."""

@@ -1,0 +1,37 @@
+"""What the benchmarks share: timing a call, and sizing a training schedule to a budget."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+
+def best_time(fn: Callable[[], Any], device: str, repeat: int) -> tuple[float, Any]:
+    """Seconds of the fastest of `repeat` calls after one warm-up (CUDA synchronised), and
+    the last call's result."""
+
+    def sync() -> None:
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    fn()
+    sync()
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        sync()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def fit_epochs(budget_min: float, s_per_step: float, steps_per_epoch: int) -> int:
+    """Whole epochs of a one-cycle schedule for a training budget: the nearest number to
+    what the budget allows at the probed speed (at least one). Training then runs under
+    `--max-minutes budget`, so a schedule a little longer than the budget is cut in its
+    final, low-lr part rather than a budget of 1.9 epochs buying only one."""
+    epoch_s = max(s_per_step * steps_per_epoch, 1e-9)
+    return max(1, round(60.0 * budget_min / epoch_s))
