@@ -122,3 +122,13 @@ def cli(plugin_dir):
         return run_aydiv(*args, env_extra={**env, **kw.pop("env", {})}, **kw)
 
     return run
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Torch on one thread for the test (`trainkit.one_thread`); use with
+    `pytestmark = pytest.mark.usefixtures("one_torch_thread")`."""
+    from trainkit import one_thread
+
+    with one_thread():
+        yield

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from trainkit import micro_cache, micro_preset, one_thread
+from trainkit import micro_cache, micro_preset
 
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.config import loader
@@ -27,11 +27,7 @@ from aydiv_cli.geometry.iou import bev_intersection
 from aydiv_cli.model.batch import SampleBuilder, collate, global_transform
 from aydiv_cli.model.projection import project_to_cameras
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with one_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
 import torch
-from trainkit import fresh_checkpoint, micro_cache, micro_preset, one_thread
+from trainkit import fresh_checkpoint, micro_cache, micro_preset
 from typer.testing import CliRunner
 
 from aydiv_cli.cache import FrameCache
@@ -24,11 +24,7 @@ from aydiv_cli.predictions import read_predictions
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.viz import GT_COLOUR, BevCanvas, safe_name
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with one_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

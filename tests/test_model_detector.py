@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from trainkit import one_thread
 
 from aydiv_cli import registry
 from aydiv_cli.config import loader
@@ -48,12 +49,10 @@ def overrides(ib, fu, rf):
 
 
 @pytest.fixture(autouse=True, scope="module")
-def one_thread():
+def _one_thread_per_module():
     """Many small sparse-conv matmuls: one thread is faster than two on a shared machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+    with one_thread():
+        yield
 
 
 @pytest.fixture(scope="module")

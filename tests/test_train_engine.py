@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from trainkit import micro_cache, micro_preset, one_thread, read_jsonl, state_close
+from trainkit import micro_cache, micro_preset, read_jsonl, state_close
 
 from aydiv_cli.checkpoint import load_checkpoint
 from aydiv_cli.config import loader
@@ -17,11 +17,7 @@ from aydiv_cli.model import detector as det_mod
 from aydiv_cli.train import checkpoints as C
 from aydiv_cli.train.engine import TrainingDiverged, TrainOptions, train
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with one_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
