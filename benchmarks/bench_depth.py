@@ -36,6 +36,7 @@ from aydiv_cli import registry
 from aydiv_cli.checkpoint import load_checkpoint
 from aydiv_cli.config import loader
 from aydiv_cli.console import Output
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.depth.config import IPBasicConfig, NetworkConfig
 from aydiv_cli.depth.evaluate import evaluate_depth
@@ -43,7 +44,6 @@ from aydiv_cli.depth.ip_basic import ip_basic, nearest_fill
 from aydiv_cli.depth.maps import make_stage
 from aydiv_cli.depth.network import CompletionNet, pixel_coords
 from aydiv_cli.depth.sparse import sparse_depth
-from aydiv_cli.depth.stage import DepthStage
 from aydiv_cli.depth.train import train_depth
 from aydiv_cli.registry import StageConfig
 

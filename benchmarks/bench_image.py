@@ -19,8 +19,8 @@ import torch
 from benchkit import best_time
 
 from aydiv_cli import registry
+from aydiv_cli.contracts.cameras import CameraBatch
 from aydiv_cli.model.image.common import TINY_CONFIGS
-from aydiv_cli.model.interfaces import CameraBatch
 
 
 def emit(**kw):

@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 python benchmarks/bench_sources.py [--frames 20] [--only kitti,av2,waymo]
 
-Native files are written by `aydiv_cli.sources.writers` from synthetic frames (64 beams x
+Native files are written by `aydiv_cli.testing` from synthetic frames (64 beams x
 2048 azimuth steps, ~115k points) at each dataset's real size: KITTI a velodyne sweep and a
 1242x375 PNG; AV2 a sweep and seven 2048x1550 ring JPEGs (only the matched image of each
 20 Hz camera is written, so the floor reads what the source reads);
@@ -44,11 +44,11 @@ from aydiv_cli.config.preset import Preset  # noqa: F401  (preset models load th
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
 from aydiv_cli.frames import CameraImage, Frame
-from aydiv_cli.sources.writers import write_av2_log, write_kitti_frame, write_waymo_segment
-from aydiv_cli.sources.writers.scenes import av2_cameras, kitti_cameras, waymo_cameras
 from aydiv_cli.synth import SynthConfig, SynthWorld
 from aydiv_cli.synth.config import CameraConfig
 from aydiv_cli.synth.render import CameraModel
+from aydiv_cli.testing import write_av2_log, write_kitti_frame, write_waymo_segment
+from aydiv_cli.testing.scenes import av2_cameras, kitti_cameras, waymo_cameras
 
 
 def camera_image(rng, width: int, height: int, fmt: str) -> bytes:

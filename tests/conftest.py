@@ -26,7 +26,7 @@ import time
 import numpy as np
 from aydiv_cli.frames import Boxes, Frame
 from aydiv_cli.registry import StageConfig
-from aydiv_cli.source import SourceStage, WorkUnit
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 
 
 class CountingSource(SourceStage):

@@ -15,7 +15,7 @@ from aydiv_cli.cli import app
 
 REALISH_MODULE = '''
 """A source that needs a dataset directory (like kitti / av2 / waymo)."""
-from aydiv_cli.source import SourceStage, WorkUnit
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 
 
 class RealishSource(SourceStage):

@@ -7,10 +7,10 @@ import torch
 from pydantic import ValidationError
 
 from aydiv_cli import registry
+from aydiv_cli.contracts.image_backbone import ImageBackbone
 from aydiv_cli.model.attention import WindowAttention
 from aydiv_cli.model.image.common import TINY_CONFIGS, resize_to_grid
 from aydiv_cli.model.image.gcvit import GlobalQuery, normalise_depth
-from aydiv_cli.model.interfaces import ImageBackbone
 
 DEPTH_USERS = {"gcfat": True, "gcvit": False, "swinv2": False, "conv": False}
 
@@ -151,8 +151,8 @@ def test_paper_defaults():
 
 
 def test_encode_cameras_runs_valid_cameras_only():
-    from aydiv_cli.model.image import encode_cameras
-    from aydiv_cli.model.interfaces import CameraBatch
+    from aydiv_cli.contracts.cameras import CameraBatch
+    from aydiv_cli.model.image.common import encode_cameras
 
     model = _build("gcfat").eval()
     images, depth = _inputs(4, 64, 128, seed=3)

@@ -6,9 +6,9 @@ import math
 
 import torch
 
+from aydiv_cli.contracts.cameras import CameraBatch
 from aydiv_cli.geometry.camera import project_points
 from aydiv_cli.geometry.transforms import apply, make_transform, rotation_z
-from aydiv_cli.model.interfaces import CameraBatch
 from aydiv_cli.model.projection import (
     neighbourhood_offsets,
     project_to_cameras,

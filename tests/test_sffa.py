@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 
 import torch
+from aydiv_stages.fusion.sffa import SFFA, RMSNorm
 
 from aydiv_cli import registry
+from aydiv_cli.contracts.cameras import CameraBatch
+from aydiv_cli.contracts.fusion import Fusion
 from aydiv_cli.geometry.transforms import apply, make_transform, rotation_z
-from aydiv_cli.model.interfaces import CameraBatch, Fusion
-from aydiv_cli.model.sffa import SFFA, RMSNorm
 
 R_CAM_FROM_EGO = torch.tensor([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=torch.float64)
 

@@ -12,9 +12,9 @@ from aydiv_cli.cache import Manifest
 from aydiv_cli.errors import DataError
 from aydiv_cli.sources.av2_format import quat_to_matrix
 from aydiv_cli.sources.common import count_points
-from aydiv_cli.sources.writers import write_av2_log
-from aydiv_cli.sources.writers.av2 import SYNTH_TO_AV2
-from aydiv_cli.sources.writers.scenes import av2_cameras, synth_frames
+from aydiv_cli.testing import write_av2_log
+from aydiv_cli.testing.av2 import SYNTH_TO_AV2
+from aydiv_cli.testing.scenes import av2_cameras, synth_frames
 
 LOG = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 SWEEP = 315966265259836000

@@ -9,8 +9,8 @@ from test_source_common import convert, corners, fixture, project
 from aydiv_cli.cache import Manifest
 from aydiv_cli.errors import DataError
 from aydiv_cli.sources.kitti_format import parse_calib
-from aydiv_cli.sources.writers import write_kitti_frame
-from aydiv_cli.sources.writers.scenes import kitti_cameras, synth_frames
+from aydiv_cli.testing import write_kitti_frame
+from aydiv_cli.testing.scenes import kitti_cameras, synth_frames
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ from aydiv_cli.errors import DataError
 from aydiv_cli.geometry.camera import pixel_index, project_points
 from aydiv_cli.sources.parquet_stream import ComponentFile, GroupedReader, plan_groups
 from aydiv_cli.sources.waymo_format import CAMERA_NAMES, KEY_CAMERA, KEY_TS, decode_enum, ri_values
-from aydiv_cli.sources.writers import default_lasers, write_waymo_segment
-from aydiv_cli.sources.writers.scenes import synth_frames, waymo_cameras
+from aydiv_cli.testing import default_lasers, write_waymo_segment
+from aydiv_cli.testing.scenes import synth_frames, waymo_cameras
 
 SEGMENT = "10023947602400723454_1120_000_1140_000"
 KEY_LASER_COL = "key.laser_name"

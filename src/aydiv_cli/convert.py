@@ -28,9 +28,9 @@ from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import run_units
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
+from aydiv_cli.contracts.source import OnError, SourceStage
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.frames import Frame
-from aydiv_cli.source import OnError, SourceStage
 
 UNLABELLED = "(unlabelled)"
 

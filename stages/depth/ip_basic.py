@@ -6,8 +6,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.depth.ip_basic import IPBasicConfig, ip_basic
-from aydiv_cli.depth.stage import DepthStage
 
 
 class IPBasicDepth(DepthStage):

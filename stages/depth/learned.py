@@ -16,8 +16,8 @@ import torch
 from pydantic import Field
 
 from aydiv_cli.cache.manifest import sha256_file
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.depth.network import pixel_coords, prefill_depth
-from aydiv_cli.depth.stage import DepthStage
 from aydiv_cli.depth.train import load_network, resolve_device
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.registry import StageConfig

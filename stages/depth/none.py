@@ -6,7 +6,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from aydiv_cli.depth.stage import DepthStage
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.registry import StageConfig
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from aydiv_cli.model.interfaces import FusionStage
+from aydiv_cli.contracts.fusion import FusionStage
 from aydiv_cli.registry import StageConfig
 
 
@@ -16,6 +16,8 @@ class NoFusion(FusionStage):
 
     name: ClassVar[str] = "none"
     Config: ClassVar[type[StageConfig]] = StageConfig
+    adds_features: ClassVar[bool] = False
+    uses_image: ClassVar[bool] = False
 
     def build(self, voxel_channels: int, image_channels: int, image_stride: int) -> None:
         return None

@@ -1,14 +1,137 @@
-"""`fusion: sffa` — AYDIV's sparse fused feature attention (voxel query, image keys / values).
+"""`fusion: sffa` — AYDIV's sparse fused feature attention: image features aligned to the
+non-empty voxels (voxel query, image keys / values; paper: one head).
 
-See `aydiv_cli.model.sffa` for the design and the readings chosen; paper: one head.
+For each voxel (centre in the augmented ego frame of its sample):
+
+1. project the centre into every camera of its sample, undoing the augmentation
+   (`model.projection.project_to_cameras`);
+2. gather image features at a `neighbourhood x neighbourhood` grid of samples around the
+   projection, `spacing * stride` input pixels apart (one feature cell at spacing 1), in
+   every camera that sees the centre (`sample_image_features`): T = cameras * K keys;
+3. one-head (configurable) attention with the voxel feature as the query and the gathered
+   image features as keys / values, with `ReLU(q k^T / sqrt(d))` in place of the softmax:
+   `F^SFFA = W_o RMSNorm(sum_j ReLU(q k_j / sqrt(d)) v_j)`.
+
+Readings where the paper is silent: the RMSNorm normalises the attended values (as the LN in
+GDA's `LN(alpha v)`), which also supplies the scale a softmax would have given; the ReLU
+weights are left un-normalised by default (`normalize: none`, the paper's formula; `sum`
+divides by their sum + eps); keys carry a learned embedding of the sample's position in the
+neighbourhood (so the attention knows where a sample lies relative to the projection);
+samples of cameras that do not see the voxel, and neighbourhood samples that fall outside
+the real image, are masked out (weight exactly 0); `W_o` has no bias, so a voxel that no
+camera sees gets exactly zero features and `visible = False` (it is also skipped: only
+visible voxels are computed). No gradient flows through the projection geometry.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Literal
 
-from aydiv_cli.model.interfaces import FusionStage
-from aydiv_cli.model.sffa import SFFA, SFFAConfig
+import torch
+from pydantic import Field
+from torch import nn
+
+from aydiv_cli.contracts.cameras import CameraBatch
+from aydiv_cli.contracts.fusion import Fusion, FusionStage
+from aydiv_cli.model.projection import (
+    neighbourhood_offsets,
+    project_to_cameras,
+    sample_image_features,
+)
+from aydiv_cli.registry import StageConfig
+
+
+class SFFAConfig(StageConfig):
+    """SFFA sizes (paper: one head); voxel and image channels come from the parts it joins."""
+
+    out_channels: int = Field(64, ge=1, description="channels of F^SFFA per voxel")
+    dim: int = Field(64, ge=1, description="attention (query / key / value) channels")
+    heads: int = Field(1, ge=1, description="attention heads (paper: 1)")
+    neighbourhood: int = Field(3, ge=1, description="n: n x n image samples per camera")
+    spacing: float = Field(1.0, gt=0, description="sample spacing in feature cells")
+    normalize: Literal["none", "sum"] = Field(
+        "none", description="ReLU weights as they are (paper) or divided by their sum"
+    )
+    voxel_level: int = Field(
+        4, ge=1, description="sparse-CNN level whose non-empty voxels SFFA fuses (1..4)"
+    )
+    eps: float = Field(1e-6, gt=0, description="RMSNorm epsilon")
+
+
+class RMSNorm(nn.Module):
+    """x / sqrt(mean(x^2) + eps) * weight over the last dimension (zero stays zero)."""
+
+    def __init__(self, dim: int, eps: float = 1e-6):
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * self.weight
+
+
+class SFFA(Fusion):
+    """See the module docstring. forward follows `interfaces.Fusion`."""
+
+    def __init__(self, cfg: SFFAConfig, voxel_channels: int, image_channels: int, stride: int):
+        super().__init__()
+        if cfg.dim % cfg.heads:
+            raise ValueError(f"SFFA dim {cfg.dim} is not divisible by heads {cfg.heads}")
+        self.cfg, self.stride = cfg, stride
+        self.out_channels, self.voxel_level = cfg.out_channels, cfg.voxel_level
+        self.heads, self.head_dim = cfg.heads, cfg.dim // cfg.heads
+        n = cfg.neighbourhood
+        self.register_buffer(
+            "offsets", neighbourhood_offsets(n, stride, cfg.spacing), persistent=False
+        )
+        self.q = nn.Linear(voxel_channels, cfg.dim)
+        self.k = nn.Linear(image_channels, cfg.dim)
+        self.v = nn.Linear(image_channels, cfg.dim)
+        self.pos = nn.Parameter(torch.zeros(n * n, cfg.dim))
+        nn.init.trunc_normal_(self.pos, std=0.02)
+        self.norm = RMSNorm(cfg.dim, cfg.eps)
+        self.out = nn.Linear(cfg.dim, cfg.out_channels, bias=False)
+
+    def forward(
+        self,
+        voxel_features: torch.Tensor,
+        voxel_xyz: torch.Tensor,
+        voxel_batch: torch.Tensor,
+        image_features: torch.Tensor,
+        cameras: CameraBatch,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        V = voxel_features.shape[0]
+        out = voxel_features.new_zeros(V, self.out_channels)
+        uv, _, seen = project_to_cameras(voxel_xyz, voxel_batch, cameras)
+        visible = seen.any(1)
+        idx = visible.nonzero(as_tuple=True)[0]
+        if idx.numel() == 0:
+            return out, visible
+        uv, seen, bidx = uv[idx], seen[idx], voxel_batch[idx].long()
+        feats = sample_image_features(image_features, uv, seen, bidx, self.stride, self.offsets)
+        M, C, K, _ = feats.shape
+        # a key is real where its camera sees the voxel and the sample lies inside the image
+        pix = uv[:, :, None, :] + self.offsets.to(uv.dtype)
+        size = cameras.image_size.to(uv)[bidx][:, :, None, :]  # (M, C, 1, 2)
+        inside = ((pix >= -0.5) & (pix < size - 0.5)).all(-1) & seen[:, :, None]
+        h, d, T = self.heads, self.head_dim, C * K
+        f = feats.reshape(M, T, -1)
+        # k_j = W_k f_j + b_k + pos_j and v_j = W_v f_j + b_v are never materialised per
+        # sample: q.k_j = (W_k^T q).f_j + q.(b_k + pos_j), sum_j a_j v_j = W_v (sum_j a_j f_j)
+        # + b_v sum_j a_j (the same numbers, K * C times fewer projections).
+        q = self.q(voxel_features[idx]).view(M, h, d)
+        qk = torch.einsum("mhd,hdc->mhc", q, self.k.weight.view(h, d, -1))
+        pos = (self.pos + self.k.bias).view(K, h, d)
+        logits = torch.einsum("mhc,mtc->mht", qk, f)
+        logits = logits + torch.einsum("mhd,khd->mhk", q, pos).repeat(1, 1, C)  # t = c*K + k
+        a = torch.relu(logits * d**-0.5) * inside.view(M, 1, T).to(logits.dtype)
+        if self.cfg.normalize == "sum":
+            a = a / (a.sum(-1, keepdim=True) + self.cfg.eps)
+        af = torch.einsum("mht,mtc->mhc", a, f)
+        attended = torch.einsum("mhc,hdc->mhd", af, self.v.weight.view(h, d, -1))
+        attended = (attended + a.sum(-1, keepdim=True) * self.v.bias.view(h, d)).reshape(M, h * d)
+        out = out.index_copy(0, idx, self.out(self.norm(attended)).to(out.dtype))
+        return out, visible
 
 
 class SFFAFusion(FusionStage):

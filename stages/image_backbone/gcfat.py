@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from aydiv_cli.contracts.image_backbone import ImageBackboneStage
 from aydiv_cli.model.image.gcvit import GCFATConfig, GCViTBackbone
-from aydiv_cli.model.interfaces import ImageBackboneStage
 
 
 class GCFAT(ImageBackboneStage):
@@ -17,6 +17,7 @@ class GCFAT(ImageBackboneStage):
 
     name: ClassVar[str] = "gcfat"
     Config: ClassVar[type[GCFATConfig]] = GCFATConfig
+    uses_depth: ClassVar[bool] = True
 
     def build(self) -> GCViTBackbone:
         return GCViTBackbone(self.config, query_source="depth")

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from aydiv_cli.contracts.image_backbone import ImageBackboneStage
 from aydiv_cli.model.image.gcvit import GCViTBackbone, GCViTConfig
-from aydiv_cli.model.interfaces import ImageBackboneStage
 
 
 class GCViT(ImageBackboneStage):

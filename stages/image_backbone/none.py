@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from aydiv_cli.model.interfaces import ImageBackboneStage
+from aydiv_cli.contracts.image_backbone import ImageBackboneStage
 from aydiv_cli.registry import StageConfig
 
 
@@ -13,6 +13,7 @@ class NoImageBackbone(ImageBackboneStage):
 
     name: ClassVar[str] = "none"
     Config: ClassVar[type[StageConfig]] = StageConfig
+    provides_features: ClassVar[bool] = False
 
     def build(self) -> None:
         return None

@@ -14,8 +14,8 @@ from typing import ClassVar
 from pydantic import Field
 from rich.table import Table
 
+from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.av2 import METRIC_NAMES, Av2Settings, evaluate_av2
-from aydiv_cli.metrics.base import Curve, MetricResult, MetricStage
 from aydiv_cli.registry import StageConfig
 
 

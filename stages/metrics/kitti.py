@@ -18,8 +18,8 @@ import numpy as np
 from pydantic import Field, field_validator
 from rich.table import Table
 
+from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.errors import UsageError
-from aydiv_cli.metrics.base import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.kitti import (
     DIFFICULTIES,
     KITTI_CLASSES,

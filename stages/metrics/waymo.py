@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import Field, field_validator
 from rich.table import Table
 
-from aydiv_cli.metrics.base import Curve, MetricResult, MetricStage
+from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.waymo import (
     DEFAULT_IOU,
     RANGE_BANDS,

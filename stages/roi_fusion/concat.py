@@ -5,10 +5,10 @@ from __future__ import annotations
 from typing import ClassVar
 
 import torch
-from aydiv_stages.roi_fusion.vga import mlp, per_point
 from pydantic import Field
 
-from aydiv_cli.model.interfaces import RoIFusion, RoIFusionStage
+from aydiv_cli.contracts.roi_fusion import RoIFusion, RoIFusionStage
+from aydiv_cli.model.grid_mlp import mlp, per_point
 from aydiv_cli.registry import StageConfig
 
 

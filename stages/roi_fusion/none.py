@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from aydiv_cli.model.interfaces import RoIFusion, RoIFusionStage
+from aydiv_cli.contracts.roi_fusion import RoIFusion, RoIFusionStage
 
 
 class Identity(RoIFusion):

@@ -15,26 +15,9 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from aydiv_cli.model.interfaces import RoIFusion, RoIFusionStage
+from aydiv_cli.contracts.roi_fusion import RoIFusion, RoIFusionStage
+from aydiv_cli.model.grid_mlp import mlp, per_point
 from aydiv_cli.registry import StageConfig
-
-
-def mlp(cin: int, widths: list[int], bn_momentum: float = 0.01) -> nn.Sequential:
-    layers = []
-    for c in widths:
-        layers += [
-            nn.Linear(cin, c, bias=False),
-            nn.BatchNorm1d(c, momentum=bn_momentum),
-            nn.ReLU(),
-        ]
-        cin = c
-    return nn.Sequential(*layers)
-
-
-def per_point(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
-    """Apply a (N, C) module to (R, G, C) features."""
-    r, g, _ = x.shape
-    return module(x.reshape(r * g, -1)).view(r, g, -1)
 
 
 class VGAFusion(RoIFusion):

@@ -40,10 +40,10 @@ import numpy as np
 import pyarrow as pa
 from pydantic import Field, field_validator
 
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import Boxes, CameraImage, Frame
 from aydiv_cli.registry import StageConfig
-from aydiv_cli.source import SourceStage, WorkUnit
 from aydiv_cli.sources.av2_format import (
     ANNOTATION_COLUMNS,
     CATEGORIES,

@@ -39,10 +39,10 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import BASE_POINT_FEATURES, Boxes, CameraImage, Frame
 from aydiv_cli.registry import StageConfig
-from aydiv_cli.source import SourceStage, WorkUnit
 from aydiv_cli.sources.common import (
     BadFile,
     chunk_units,

@@ -18,9 +18,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import ClassVar
 
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import BASE_POINT_FEATURES, Frame
-from aydiv_cli.source import SourceStage, WorkUnit
 from aydiv_cli.synth.config import SynthConfig
 from aydiv_cli.synth.world import FRAME_PERIOD_US, T0_US, SynthWorld
 

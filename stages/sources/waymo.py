@@ -47,10 +47,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import Field, field_validator
 
+from aydiv_cli.contracts.source import SourceStage, WorkUnit
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import Boxes, CameraImage, Frame, wrap_angle
 from aydiv_cli.registry import StageConfig
-from aydiv_cli.source import SourceStage, WorkUnit
 from aydiv_cli.sources.common import (
     BadFile,
     FolderSplits,

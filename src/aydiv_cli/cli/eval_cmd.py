@@ -26,8 +26,8 @@ from aydiv_cli.atomic import write_json
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
 from aydiv_cli.config import loader
 from aydiv_cli.console import Output
+from aydiv_cli.contracts.metric import MetricStage
 from aydiv_cli.errors import UsageError
-from aydiv_cli.metrics.base import MetricStage
 from aydiv_cli.metrics.plots import write_plots
 from aydiv_cli.rundir import RunDir
 

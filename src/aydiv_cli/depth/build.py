@@ -21,10 +21,10 @@ from aydiv_cli.cache.schema import table_to_frames
 from aydiv_cli.cache.units import run_units
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.depth.cache import depth_dir, identity, identity_key, write_depth_shard
 from aydiv_cli.depth.maps import complete_frame
-from aydiv_cli.depth.stage import DepthStage
 from aydiv_cli.depthmap import encode_depth_png
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame

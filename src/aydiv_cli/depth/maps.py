@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from aydiv_cli.config.loader import LoadedPreset
+from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.depth.sparse import sparse_depth
-from aydiv_cli.depth.stage import DepthStage
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame
 

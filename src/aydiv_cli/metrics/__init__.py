@@ -21,8 +21,8 @@ from typing import Any, NamedTuple
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
+from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.errors import DataError
-from aydiv_cli.metrics.base import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.groundtruth import FrameCameras, cameras_from_cache, gt_from_cache
 from aydiv_cli.predictions import BoxTable
 

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from aydiv_cli.atomic import write_bytes
-from aydiv_cli.metrics.base import Curve
+from aydiv_cli.contracts.metric import Curve
 
 W, H = 720, 540
 LEFT, RIGHT, TOP, BOTTOM = 70, 20, 50, 60

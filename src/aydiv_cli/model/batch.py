@@ -39,8 +39,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
+from aydiv_cli.contracts.cameras import CameraBatch
 from aydiv_cli.frames import Frame
-from aydiv_cli.model.interfaces import CameraBatch
 
 __all__ = [
     "Batch",

@@ -23,9 +23,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from aydiv_cli.contracts.cameras import CameraBatch
 from aydiv_cli.geometry.camera import project_points
 from aydiv_cli.geometry.transforms import apply
-from aydiv_cli.model.interfaces import CameraBatch
 
 __all__ = [
     "mean_over_cameras",

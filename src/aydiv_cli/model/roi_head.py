@@ -29,10 +29,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from aydiv_cli.contracts.cameras import CameraBatch
+from aydiv_cli.contracts.roi_fusion import RoIFusion, RoIFusionStage
 from aydiv_cli.geometry import batched_rotated_nms, iou3d, rotated_nms
 from aydiv_cli.model import box_coder
 from aydiv_cli.model.config import RoIHeadConfig
-from aydiv_cli.model.interfaces import CameraBatch, RoIFusion, RoIFusionStage
 from aydiv_cli.model.losses import corner_loss, smooth_l1
 from aydiv_cli.model.projection import (
     mean_over_cameras,

@@ -16,10 +16,10 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from aydiv_cli.contracts.source import WorkUnit
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import BASE_POINT_FEATURES
 from aydiv_cli.geometry.boxes import count_points_in_boxes
-from aydiv_cli.source import WorkUnit
 
 
 class BadFile(Exception):

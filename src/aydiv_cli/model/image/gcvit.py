@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from pydantic import Field, model_validator
 from torch import nn
 
+from aydiv_cli.contracts.image_backbone import ImageBackbone
 from aydiv_cli.model.image.common import (
     Block,
     FusedMBConv,
@@ -49,7 +50,6 @@ from aydiv_cli.model.image.common import (
     init_weights,
     output_size,
 )
-from aydiv_cli.model.interfaces import ImageBackbone
 
 
 class GCViTConfig(TransformerConfig):

@@ -7,9 +7,9 @@ boxes are labelled, camera timestamps, the LiDAR layout). Category tables map th
 world's categories to each dataset's own.
 """
 
-from aydiv_cli.sources.writers.av2 import SYNTH_TO_AV2, write_av2_log
-from aydiv_cli.sources.writers.kitti import SYNTH_TO_KITTI, write_kitti_frame
-from aydiv_cli.sources.writers.waymo import (
+from aydiv_cli.testing.av2 import SYNTH_TO_AV2, write_av2_log
+from aydiv_cli.testing.kitti import SYNTH_TO_KITTI, write_kitti_frame
+from aydiv_cli.testing.waymo import (
     SYNTH_TO_WAYMO,
     WaymoLaser,
     default_lasers,
