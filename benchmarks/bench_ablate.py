@@ -40,8 +40,8 @@ def emit(rec: dict) -> None:
 
 def probe_epochs(args, matrix, base: list[str]) -> tuple[int, float, int]:
     """Whole epochs of the reference row that fit the budget, seconds per step, steps/epoch."""
-    from aydiv_cli.config import loader
     from aydiv_cli.console import Output
+    from aydiv_cli.preset import loader
     from aydiv_cli.train.engine import TrainOptions, train
 
     ref = matrix.rows[matrix.reference_row]

@@ -34,7 +34,6 @@ import torch
 
 from aydiv_cli import registry
 from aydiv_cli.checkpoint import load_checkpoint
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
@@ -45,6 +44,7 @@ from aydiv_cli.depth.maps import make_stage
 from aydiv_cli.depth.network import CompletionNet, pixel_coords
 from aydiv_cli.depth.sparse import sparse_depth
 from aydiv_cli.depth.train import train_depth
+from aydiv_cli.preset import loader
 from aydiv_cli.registry import StageConfig
 
 CAMERAS = {

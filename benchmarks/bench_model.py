@@ -45,7 +45,7 @@ def overrides_for(preset: str, variant: str) -> list[str]:
     (every config key the two stages share, e.g. embed_dim, depths, heads, window), so the
     ablation rows differ only in the stage."""
     from aydiv_cli import registry
-    from aydiv_cli.config import loader
+    from aydiv_cli.preset import loader
 
     ib, fu, rf = variant.split("-")
     out = [
@@ -91,11 +91,11 @@ def measure(args) -> dict:
     """Runs inside the subprocess: build, one warm-up, `repeat` timed predicts."""
     import torch
 
-    from aydiv_cli.config import loader
     from aydiv_cli.config.stage_spec import stage_values
     from aydiv_cli.model.batch import collate
     from aydiv_cli.model.config import ModelConfig
     from aydiv_cli.model.detector import Detector, build_detector
+    from aydiv_cli.preset import loader
 
     torch.manual_seed(0)
     dev = torch.device(args.device)

@@ -39,11 +39,11 @@ import pyarrow.parquet as pq
 import torch
 
 from aydiv_cli import registry
-from aydiv_cli.config import loader
-from aydiv_cli.config.preset import Preset  # noqa: F401  (preset models load the registry)
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
 from aydiv_cli.frames import CameraImage, Frame
+from aydiv_cli.preset import loader
+from aydiv_cli.preset.schema import Preset  # noqa: F401  (preset models load the registry)
 from aydiv_cli.synth import SynthConfig, SynthWorld
 from aydiv_cli.synth.config import CameraConfig
 from aydiv_cli.synth.render import CameraModel

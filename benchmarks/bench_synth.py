@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from aydiv_cli import registry
-from aydiv_cli.config import loader
 from aydiv_cli.geometry.boxes import count_points_in_boxes
+from aydiv_cli.preset import loader
 from aydiv_cli.synth import SynthConfig, SynthWorld
 from aydiv_cli.synth.lidar import scan
 from aydiv_cli.synth.render import render

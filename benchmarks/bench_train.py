@@ -61,13 +61,13 @@ def _train(loaded, out: Path, cache: Path, workers: int, **kw):
 
 
 def run_variant(args, name: str) -> dict:
-    from aydiv_cli import metrics as M
-    from aydiv_cli.config import loader
+    from aydiv_cli import evaluate as M
     from aydiv_cli.console import Output
     from aydiv_cli.convert import ensure_split
-    from aydiv_cli.infer import predict_cache
+    from aydiv_cli.model import checkpoints as C
     from aydiv_cli.model.detector import build_detector
-    from aydiv_cli.train import checkpoints as C
+    from aydiv_cli.predict import predict_cache
+    from aydiv_cli.preset import loader
 
     base = [*VARIANTS[name], *args.set, "train.val.every=0"]
     out = Path(args.out) / name
@@ -149,11 +149,11 @@ def waymo_size(args) -> dict:
     """One training step and one inference of a Waymo-sized frame (waymo preset's model)."""
     from bench_model import waymo_like_frame
 
-    from aydiv_cli.config import loader
     from aydiv_cli.data.augment import world_transform
     from aydiv_cli.data.config import WorldAugConfig
     from aydiv_cli.model.batch import collate
     from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.preset import loader
 
     raw = loader.load_raw("waymo")
     raw["source"] = {"name": "synth"}  # the waymo source stage is not needed to build the model

@@ -27,8 +27,8 @@ from trainkit import one_thread, read_jsonl
 
 from aydiv_cli.ablate import build_plan, load_matrix, report
 from aydiv_cli.ablate.matrix import builtin_names
-from aydiv_cli.config import loader
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 
 TINY = [
     "dataset.name=synth-ablate-test",

@@ -13,7 +13,6 @@ import torch
 from trainkit import micro_cache, micro_preset
 
 from aydiv_cli.cache import FrameCache
-from aydiv_cli.config import loader
 from aydiv_cli.data.augment import Augmenter, GTSampler, object_noise, world_transform
 from aydiv_cli.data.config import AugmentConfig, GTSamplingConfig, ObjectNoiseConfig
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset
@@ -26,6 +25,7 @@ from aydiv_cli.geometry.camera import project_points
 from aydiv_cli.geometry.iou import bev_intersection
 from aydiv_cli.model.batch import SampleBuilder, collate, global_transform
 from aydiv_cli.model.projection import project_to_cameras
+from aydiv_cli.preset import loader
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-from aydiv_cli.config import loader
 from aydiv_cli.depth.config import IPBasicConfig
 from aydiv_cli.depth.ip_basic import ip_basic, make_kernel, nearest_fill
 from aydiv_cli.depth.maps import DepthWarning, complete_frame, depth_for_frame
@@ -18,6 +17,7 @@ from aydiv_cli.depth.metrics import DepthMetrics, interpolate_background
 from aydiv_cli.depth.sparse import holdout_depth, holdout_mask, sparse_depth
 from aydiv_cli.depthmap import decode_depth_png, encode_depth_png
 from aydiv_cli.frames import CameraImage, Frame
+from aydiv_cli.preset import loader
 
 # ego x forward, y left, z up -> camera z forward, x right, y down
 R_CAM_FROM_EGO = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=np.float64)

@@ -11,13 +11,13 @@ from test_depth import make_depth_data
 
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.checkpoint import load_checkpoint
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.depth.build import build_depth_cache
 from aydiv_cli.depth.cache import DepthCache
 from aydiv_cli.depth.maps import complete_frame, depth_for_frame, make_stage
 from aydiv_cli.depth.train import train_depth
 from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.preset import loader
 
 
 @pytest.fixture(scope="module")

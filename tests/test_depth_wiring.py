@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.depth.build import build_depth_cache
@@ -14,6 +13,7 @@ from aydiv_cli.depth.maps import make_stage
 from aydiv_cli.depth.sparse import sparse_depth
 from aydiv_cli.model.batch import resize_depth
 from aydiv_cli.model.detector import build_detector
+from aydiv_cli.preset import loader
 
 SMALL = [
     "dataset.name=synth-tiny-depthwire",

@@ -14,11 +14,11 @@ from typer.testing import CliRunner
 
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.cli import app
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
-from aydiv_cli.metrics import gt_from_cache
+from aydiv_cli.evaluate import gt_from_cache
 from aydiv_cli.predictions import BoxTable, write_predictions
+from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"

@@ -16,11 +16,11 @@ from typer.testing import CliRunner
 
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.cli import app
-from aydiv_cli.config import loader
 from aydiv_cli.infer import AV2_COLUMNS
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
 from aydiv_cli.predictions import read_predictions
+from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.viz import GT_COLOUR, BevCanvas, safe_name
 

@@ -10,7 +10,7 @@ import pytest
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.convert import convert_split
 from aydiv_cli.errors import DataError
-from aydiv_cli.metrics import check_frames, gt_from_cache
+from aydiv_cli.evaluate import check_frames, gt_from_cache
 from aydiv_cli.metrics.groundtruth import cameras_from_cache
 from aydiv_cli.predictions import BoxTable, read_predictions, read_reference_gt, write_predictions
 
@@ -138,8 +138,8 @@ def test_frames_not_in_the_ground_truth():
 
 
 def test_ground_truth_and_cameras_from_a_cache(plugin_dir, tmp_path):
-    from aydiv_cli.config import loader
     from aydiv_cli.console import Output
+    from aydiv_cli.preset import loader
 
     loaded = loader.load(str(plugin_dir / "counting.yaml"))
     convert_split(loaded, tmp_path, "val", Output(json_mode=True))

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from aydiv_cli.config import loader
 from aydiv_cli.geometry import count_points_in_boxes, project_points
 from aydiv_cli.model.batch import (
     SampleBuilder,
@@ -20,6 +19,7 @@ from aydiv_cli.model.batch import (
 )
 from aydiv_cli.model.projection import project_to_cameras
 from aydiv_cli.model.roi_head import sample_image_at_points
+from aydiv_cli.preset import loader
 
 
 @pytest.fixture(scope="module")

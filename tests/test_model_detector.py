@@ -11,12 +11,12 @@ import torch
 from trainkit import one_thread
 
 from aydiv_cli import registry
-from aydiv_cli.config import loader
 from aydiv_cli.config.stage_spec import stage_values
 from aydiv_cli.errors import UsageError
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.config import ModelConfig
 from aydiv_cli.model.detector import LOSS_NAMES, Detector, build_detector
+from aydiv_cli.preset import loader
 
 BACKBONES = ["gcfat", "gcvit", "swinv2", "conv"]
 # toy sizes for the image backbones (the preset's gcfat config is dropped when the name changes)

@@ -10,10 +10,10 @@ import time
 import pytest
 import torch
 
-from aydiv_cli.config import loader
 from aydiv_cli.geometry import iou3d
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
+from aydiv_cli.preset import loader
 
 LIDAR_ONLY = [
     "model.image_backbone.name=none",

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from aydiv_cli.config import loader
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 
 
 def write(tmp_path, name, text):

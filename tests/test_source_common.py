@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from aydiv_cli.cache import FrameCache, split_dir
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
 from aydiv_cli.geometry.boxes import box_corners
 from aydiv_cli.geometry.camera import project_points
+from aydiv_cli.preset import loader
 from aydiv_cli.sources.av2_format import matrix_to_quat, nearest, quat_to_matrix, yaw_from_quat
 from aydiv_cli.sources.common import BadFile, chunk_units, image_size, map_labels
 from aydiv_cli.sources.waymo_format import (

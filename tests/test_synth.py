@@ -14,8 +14,8 @@ import shapely
 
 from aydiv_cli import registry
 from aydiv_cli.cache.schema import frames_to_batch, table_to_frames
-from aydiv_cli.config import loader
 from aydiv_cli.depthmap import MAX_DEPTH, decode_depth_png
+from aydiv_cli.preset import loader
 from aydiv_cli.synth import SynthConfig, SynthWorld
 from aydiv_cli.synth.config import LidarConfig
 from aydiv_cli.synth.lidar import scan

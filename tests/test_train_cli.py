@@ -13,8 +13,8 @@ import pytest
 from trainkit import micro_cache, micro_preset, one_thread, read_jsonl
 
 from aydiv_cli.checkpoint import load_checkpoint
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
+from aydiv_cli.preset import loader
 from aydiv_cli.train.engine import TrainOptions, train
 
 

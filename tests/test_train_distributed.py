@@ -21,7 +21,7 @@ WORKER = textwrap.dedent(
     import json, os, sys
     from pathlib import Path
     import torch
-    from aydiv_cli.config import loader
+    from aydiv_cli.preset import loader
     from aydiv_cli.console import Output
     from aydiv_cli.train import engine
 

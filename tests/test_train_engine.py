@@ -10,11 +10,11 @@ import torch
 from trainkit import micro_cache, micro_preset, read_jsonl, state_close
 
 from aydiv_cli.checkpoint import load_checkpoint
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.model import checkpoints as C
 from aydiv_cli.model import detector as det_mod
-from aydiv_cli.train import checkpoints as C
+from aydiv_cli.preset import loader
 from aydiv_cli.train.engine import TrainingDiverged, TrainOptions, train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -12,11 +12,11 @@ from pathlib import Path
 import torch
 
 from aydiv_cli.cache import FrameCache
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
+from aydiv_cli.model.checkpoints import FORMAT, stages_of
 from aydiv_cli.model.detector import build_detector
-from aydiv_cli.train.checkpoints import FORMAT, stages_of
+from aydiv_cli.preset import loader
 
 MICRO = """
 base: synth-tiny

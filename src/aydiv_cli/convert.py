@@ -26,11 +26,11 @@ import numpy as np
 from aydiv_cli.cache import FrameCache, locked_manifest, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import run_units
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.source import OnError, SourceStage
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.frames import Frame
+from aydiv_cli.preset.loader import LoadedPreset
 
 UNLABELLED = "(unlabelled)"
 
@@ -162,7 +162,7 @@ def _convert_unit(
 
 def _unit_state(resolved: dict, source_dir, on_error, split: str, out_dir: str):
     """Per process: a source stage built from the resolved preset, with where it writes."""
-    from aydiv_cli.config.loader import load_resolved
+    from aydiv_cli.preset.loader import load_resolved
 
     source = make_source(load_resolved(resolved, "preset"), source_dir, on_error)
     return source, split, Path(out_dir)

@@ -18,7 +18,6 @@ from pathlib import Path
 import yaml
 
 from aydiv_cli.atomic import write_text
-from aydiv_cli.config.loader import LoadedPreset, load_resolved
 from aydiv_cli.errors import DataError
 
 
@@ -64,15 +63,16 @@ class RunDir:
     def viz(self) -> Path:
         return self.path / "viz"
 
-    def write_preset(self, loaded: LoadedPreset) -> None:
+    def write_preset(self, loaded) -> None:
+        """preset.yaml: a `LoadedPreset`'s resolved document, headed by its hash."""
         text = f"# resolved preset, hash {loaded.hash}\n" + yaml.safe_dump(
             loaded.resolved, sort_keys=False
         )
         write_text(self.preset_file, text)
 
-    def load_preset(self) -> LoadedPreset:
+    def read_preset(self) -> dict:
+        """preset.yaml as written (unvalidated: `preset.loader.load_run` validates it)."""
         try:
-            data = yaml.safe_load(self.preset_file.read_text())
+            return yaml.safe_load(self.preset_file.read_text())
         except (OSError, yaml.YAMLError) as e:
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
-        return load_resolved(data, str(self.preset_file))

@@ -18,7 +18,8 @@ from pydantic import Field
 from aydiv_cli.cache.manifest import sha256_file
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.depth.network import pixel_coords, prefill_depth
-from aydiv_cli.depth.train import load_network, resolve_device
+from aydiv_cli.depth.weights import load_network
+from aydiv_cli.device import resolve_device
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.registry import StageConfig
 

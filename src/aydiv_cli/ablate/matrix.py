@@ -24,8 +24,8 @@ from typing import Annotated, Any
 import yaml
 from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
-from aydiv_cli.config import loader
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 
 ROW_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 

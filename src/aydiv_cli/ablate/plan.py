@@ -25,11 +25,11 @@ from typing import Any
 
 from aydiv_cli import registry
 from aydiv_cli.ablate.matrix import Matrix
-from aydiv_cli.config import loader
-from aydiv_cli.config.loader import LoadedPreset, PresetError
-from aydiv_cli.config.preset import Preset
 from aydiv_cli.config.stage_spec import stage_fields, stage_values
 from aydiv_cli.errors import AydivError, DataError, UsageError
+from aydiv_cli.preset import loader
+from aydiv_cli.preset.loader import LoadedPreset, PresetError
+from aydiv_cli.preset.schema import Preset
 from aydiv_cli.rundir import RunDir
 
 #: the per-run record ablate keeps beside the run's own files (train summary, overrides)
@@ -127,7 +127,7 @@ def _stored_hash(run: RunDir) -> str | None:
     if not run.preset_file.is_file():
         return None
     try:
-        return run.load_preset().hash
+        return loader.load_run(run).hash
     except AydivError:
         return "unreadable"
 
@@ -223,7 +223,7 @@ def _depth_key(loaded: LoadedPreset) -> str:
 
 
 def _check_cache(loaded: LoadedPreset, cache_dir: Path, problems: list[str], seen: set) -> None:
-    from aydiv_cli import metrics as M
+    from aydiv_cli import evaluate as M
     from aydiv_cli.cache import FrameCache, split_dir
 
     p = loaded.preset
@@ -257,7 +257,6 @@ def build_plan(
     """Resolve and check every run of the matrix (all rows, so reports can show every row
     already done); `only` selects the rows to run now. UsageError lists every problem."""
     from aydiv_cli.model.detector import build_detector
-    from aydiv_cli.train.engine import _differing_keys
 
     global_overrides = list(global_overrides or [])
     rows = list(matrix.rows)
@@ -360,7 +359,7 @@ def build_plan(
                 by_hash[run_loaded.hash] = spec
                 if spec.state() == "stale":
                     run = RunDir(spec.run_dir)
-                    keys = _differing_keys(run.load_preset().resolved, run_loaded.resolved)
+                    keys = loader.differing_keys(loader.load_run(run).resolved, run_loaded.resolved)
                     problems.append(
                         f"row {row}: {spec.run_dir} holds a run of another preset (differs in "
                         f"{', '.join(keys[:5]) or 'its hash'}); use another --out or remove "

@@ -49,7 +49,7 @@ class Columns:
 def columns_for(loaded, doc: dict | None = None) -> Columns:
     """The columns of the preset's metric (`doc`: any metrics.json of the study, which names
     the categories of metrics whose keys depend on the data)."""
-    from aydiv_cli import metrics as M
+    from aydiv_cli import evaluate as M
 
     stage = M.metric_stage(loaded)
     name = loaded.preset.eval.metric.name

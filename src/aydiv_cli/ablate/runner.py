@@ -449,7 +449,7 @@ class Ablation:
             raise DataError("training under torchrun printed no JSON summary") from None
 
     def _infer_eval(self, spec: RunSpec, out: Output) -> dict[str, Any]:
-        from aydiv_cli import metrics as M
+        from aydiv_cli import evaluate as M
         from aydiv_cli.infer import infer_run
 
         rundir = RunDir(spec.run_dir)
@@ -474,8 +474,7 @@ class Ablation:
         )
         split = loaded.preset.eval.split
         scored = M.score_file(
-            loaded, M.metric_stage(loaded), done.predictions, self.opts.cache_dir, out,
-            split=split, preset_ref=str(rundir.preset_file),
-        )  # fmt: skip
+            loaded, M.metric_stage(loaded), done.predictions, done.cache, split=split
+        )
         write_json(rundir.metrics_file(split), scored.doc)
         return scored.doc

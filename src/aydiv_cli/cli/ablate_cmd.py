@@ -101,7 +101,7 @@ def ablate(
     out = Output(json_mode)
     spec, matrix_path = load_matrix(matrix)
     if out_dir is None:
-        from aydiv_cli.config import loader
+        from aydiv_cli.preset import loader
 
         name = loader.load_raw(preset).get("name", Path(preset).stem)
         out_dir = Path("runs") / f"ablate-{matrix_path.stem}-{name}"

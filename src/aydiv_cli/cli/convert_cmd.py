@@ -17,10 +17,10 @@ from aydiv_cli.cli.common import (
     WorkersOpt,
     command,
 )
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split, make_source, parse_shard
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 
 EXAMPLE = "Example: aydiv convert --preset kitti --source-dir /data/kitti --split train --workers 4"
 

@@ -18,9 +18,9 @@ from aydiv_cli.cli.common import (
     WorkersOpt,
     command,
 )
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 
 EXAMPLE = (
     "Example: aydiv depth --preset synth-tiny --method ip_basic --viz aydiv-data/viz/depth "
@@ -198,7 +198,8 @@ def train(
 ) -> None:
     """Train the `learned` depth completion network on the preset's train split."""
     from aydiv_cli.convert import ensure_split
-    from aydiv_cli.depth.train import check_run_dir, default_run_dir, train_depth
+    from aydiv_cli.depth.train import check_run_dir, train_depth
+    from aydiv_cli.depth.weights import default_run_dir
 
     out = Output(json_mode)
     loaded = loader.load(preset, overrides or [])

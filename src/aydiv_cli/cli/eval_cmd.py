@@ -20,15 +20,16 @@ from typing import Annotated, Any
 import typer
 from pydantic import ValidationError
 
-from aydiv_cli import metrics as M
+from aydiv_cli import evaluate as M
 from aydiv_cli import registry
 from aydiv_cli.atomic import write_json
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.metric import MetricStage
+from aydiv_cli.convert import ensure_split
 from aydiv_cli.errors import UsageError
 from aydiv_cli.metrics.plots import write_plots
+from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
@@ -155,11 +156,8 @@ def eval_(
         if preset is not None or gt is not None:
             raise UsageError("--run brings its own preset and ground truth: drop --preset/--gt")
         rundir = RunDir.open(run)
-        resolved = rundir.load_preset().resolved
-        extra = _preset_overrides(metric, cats, resolved["eval"]["metric"]["name"])
-        for text in extra + overrides:
-            loader.apply_override(resolved, text)
-        loaded = loader.load_resolved(resolved, str(rundir.preset_file))
+        current = loader.load_run(rundir).preset.eval.metric.name
+        loaded = loader.load_run(rundir, _preset_overrides(metric, cats, current) + overrides)
         split = split or loaded.preset.eval.split
         pred = pred or rundir.predictions(split)
         metrics_path = rundir.metrics_file(split)
@@ -178,7 +176,10 @@ def eval_(
     stage = (
         M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
     )
-    result, doc, n_pred = M.score_file(loaded, stage, pred, cache_dir, out, gt, split, preset)
+    cache = None
+    if gt is None:  # the ground truth of the preset's cache split (synthetic: generated)
+        cache = ensure_split(loaded, cache_dir, M.resolve_split(loaded, split), out, preset)
+    result, doc, n_pred = M.score_file(loaded, stage, pred, cache, gt, split)
     for key, _ in bounds:  # an unknown --fail-under key is a usage error, before any output
         result.value(key)
     gt_source = doc["inputs"]["ground_truth"]

@@ -11,8 +11,8 @@ import yaml
 from rich.table import Table
 
 from aydiv_cli.cli.common import JsonOpt, SetOpt, command
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
+from aydiv_cli.preset import loader
 
 app = typer.Typer(help="List, show and validate presets.", no_args_is_help=True)
 

@@ -17,9 +17,9 @@ from aydiv_cli.cli.common import (
     SetOpt,
     command,
 )
-from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
@@ -119,14 +119,7 @@ def train(
     if preset is None:
         if out_dir is None:
             raise UsageError("--resume without --preset needs --out DIR of the run")
-        stored = RunDir.open(out_dir).load_preset()
-        if overrides:
-            resolved = stored.resolved
-            for text in overrides:
-                loader.apply_override(resolved, text)
-            loaded = loader.load_resolved(resolved, f"{out_dir}/preset.yaml with --set")
-        else:
-            loaded = stored
+        loaded = loader.load_run(RunDir.open(out_dir), overrides or [])
         ref = str(RunDir(out_dir).preset_file)
     else:
         loaded = loader.load(preset, overrides or [])

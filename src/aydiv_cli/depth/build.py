@@ -19,7 +19,6 @@ from aydiv_cli.cache import FrameCache, locked_manifest
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.schema import table_to_frames
 from aydiv_cli.cache.units import run_units
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
@@ -28,6 +27,7 @@ from aydiv_cli.depth.maps import complete_frame
 from aydiv_cli.depthmap import encode_depth_png
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame
+from aydiv_cli.preset.loader import LoadedPreset
 
 
 @dataclass
@@ -162,8 +162,8 @@ def _unit_state(resolved, cache_path: str, device, out_dir: str):
     """Per process: the depth stage built from the resolved preset and the frame cache."""
     import torch
 
-    from aydiv_cli.config.loader import load_resolved
     from aydiv_cli.depth.maps import make_stage
+    from aydiv_cli.preset.loader import load_resolved
 
     torch.set_num_threads(1)
     stage = make_stage(load_resolved(resolved, "preset"), device)

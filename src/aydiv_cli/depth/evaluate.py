@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
@@ -25,6 +24,7 @@ from aydiv_cli.depth.sparse import holdout_depth, sparse_depth
 from aydiv_cli.depth.viz import depth_picture, picture_path, write_picture
 from aydiv_cli.depthmap import decode_depth_png
 from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.preset.loader import LoadedPreset
 
 
 def evaluate_depth(

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.depth.sparse import sparse_depth
+from aydiv_cli.depth.weights import default_checkpoint
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame
+from aydiv_cli.preset.loader import LoadedPreset
 
 
 class DepthWarning(UserWarning):
@@ -40,8 +41,6 @@ def make_stage(
     config = spec.config
     updates = {}
     if "checkpoint" in type(config).model_fields and config.checkpoint is None:
-        from aydiv_cli.depth.train import default_checkpoint
-
         updates["checkpoint"] = str(default_checkpoint(loaded.preset.name))
     if device is not None and "device" in type(config).model_fields:
         updates["device"] = device

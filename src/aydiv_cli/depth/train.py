@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +30,8 @@ import torch
 from aydiv_cli.atomic import write_text
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
-from aydiv_cli.depth.config import DepthTrainConfig, NetworkConfig
+from aydiv_cli.depth.config import DepthTrainConfig
 from aydiv_cli.depth.network import (
     CompletionNet,
     loss_fn,
@@ -42,34 +40,19 @@ from aydiv_cli.depth.network import (
     prefill_depth,
 )
 from aydiv_cli.depth.sparse import sparse_depth
+from aydiv_cli.depth.weights import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    check_checkpoint,
+)
 from aydiv_cli.depthmap import DEPTH_SCALE, decode_depth_png
+from aydiv_cli.device import resolve_device
 from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.preset.loader import LoadedPreset
 from aydiv_cli.rundir import RunDir
 
-CHECKPOINT_FORMAT = "aydiv.depth.learned"
-CHECKPOINT_VERSION = 1
-DEFAULT_RUNS_DIR = Path("aydiv-data/runs")
 #: train-config keys that may change between a run and its resumption
 RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "memo_mb"}
-
-
-def default_run_dir(preset_name: str) -> Path:
-    """Where `aydiv depth train --preset P` writes without --out: aydiv-data/runs/depth-P."""
-    return DEFAULT_RUNS_DIR / f"depth-{preset_name}"
-
-
-def default_checkpoint(preset_name: str) -> Path:
-    return RunDir(default_run_dir(preset_name)).last_checkpoint
-
-
-def resolve_device(device: str) -> torch.device:
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
-        raise UsageError(f"--device {device!r}: expected auto, cpu or cuda")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise UsageError(f"--device {device}: CUDA is not available on this machine")
-    return torch.device(device)
 
 
 def lr_at(cfg: DepthTrainConfig, step: int) -> float:
@@ -322,29 +305,6 @@ def checkpoint_state(net, opt, step: int, cfg: DepthTrainConfig, loaded: LoadedP
         "preset": loaded.preset.name,
         "preset_hash": loaded.hash,
     }
-
-
-def check_checkpoint(state: dict[str, Any], path: Path) -> None:
-    if state.get("format") != CHECKPOINT_FORMAT or "model" not in state:
-        raise DataError(f"{path}: not a depth-completion checkpoint of `aydiv depth train`")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise DataError(
-            f"{path}: depth checkpoint version {state.get('version')!r}, this aydiv reads "
-            f"version {CHECKPOINT_VERSION}"
-        )
-
-
-def load_network(path: str | os.PathLike, device="cpu") -> tuple[CompletionNet, dict[str, Any]]:
-    """The trained network of a checkpoint (eval mode) and the checkpoint dict."""
-    path = Path(path)
-    state = load_checkpoint(path, map_location=device)
-    check_checkpoint(state, path)
-    net = CompletionNet(NetworkConfig.model_validate(state["network"]))
-    try:
-        net.load_state_dict(state["model"])
-    except RuntimeError as e:
-        raise DataError(f"{path}: weights do not fit the stored network config ({e})") from None
-    return net.to(device).eval(), state
 
 
 def _log(path: Path, step: int, losses, rmses, lr: float, seconds: float) -> None:

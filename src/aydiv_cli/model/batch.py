@@ -119,7 +119,7 @@ def global_transform(
     return T @ S @ R @ F
 
 
-def _transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
+def transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Boxes (M, 7) under a z-axis similarity T (rotation about z, mirror, uniform scale)."""
     A = T[:3, :3]
     det = np.linalg.det(A)
@@ -173,7 +173,7 @@ class Sample:
         return replace(
             self,
             points=pts,
-            boxes=_transform_boxes(self.boxes, T),
+            boxes=transform_boxes(self.boxes, T),
             T_aug_from_ego=T @ self.T_aug_from_ego,
         )
 

@@ -38,21 +38,22 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from aydiv_cli import metrics as M
+from aydiv_cli import evaluate as M
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.checkpoint import rng_state, save_checkpoint, set_rng_state
-from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.data.augment import Augmenter, check_region
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
 from aydiv_cli.errors import AydivError, DataError, UsageError
-from aydiv_cli.infer import merge_tables, predict_cache
+from aydiv_cli.model import checkpoints as C
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
+from aydiv_cli.predict import merge_tables, predict_cache
+from aydiv_cli.preset import loader
+from aydiv_cli.preset.loader import LoadedPreset
 from aydiv_cli.rundir import RunDir
-from aydiv_cli.train import checkpoints as C
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
 from aydiv_cli.train.optim import build_optimizer, build_scheduler
@@ -312,9 +313,9 @@ class Trainer:
         if self.opts.resume:
             if not last.is_file():
                 raise DataError(f"{run.path}: nothing to resume (no {last.relative_to(run.path)})")
-            stored = run.load_preset()
+            stored = loader.load_run(run)
             if stored.hash != self.loaded.hash:
-                keys = _differing_keys(stored.resolved, self.loaded.resolved)
+                keys = loader.differing_keys(stored.resolved, self.loaded.resolved)
                 raise UsageError(
                     f"{run.path}: the run was trained with a different preset (differs in "
                     f"{', '.join(keys[:5]) or 'its hash'}); resume with the run's own preset "
@@ -686,12 +687,3 @@ class Trainer:
             world_size=self.ctx.world,
             rank=self.ctx.rank,
         )
-
-
-def _differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")
-        return out
-    return [] if a == b else [prefix.rstrip(".")]

@@ -21,9 +21,10 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from aydiv_cli import registry
-from aydiv_cli.config.preset import Preset
 from aydiv_cli.config.stage_spec import stage_fields, stage_values
 from aydiv_cli.errors import UsageError
+from aydiv_cli.preset.schema import Preset
+from aydiv_cli.rundir import RunDir
 
 PRESET_SUFFIXES = (".yaml", ".yml")
 
@@ -261,6 +262,28 @@ def load_resolved(resolved: dict[str, Any], source: str) -> LoadedPreset:
 
 
 # -- JSON Schema ---------------------------------------------------------------------------
+
+
+def load_run(run: RunDir, overrides: list[str] | tuple[str, ...] = ()) -> LoadedPreset:
+    """The preset a run directory was trained with (its resolved preset.yaml), plus `--set`
+    overrides: what `aydiv train --resume`, `aydiv infer` and `aydiv eval --run` start from."""
+    stored = load_resolved(run.read_preset(), str(run.preset_file))
+    if not overrides:
+        return stored
+    resolved = stored.resolved
+    for text in overrides:
+        apply_override(resolved, text)
+    return load_resolved(resolved, f"{run.preset_file} with --set")
+
+
+def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two resolved presets differ (for "trained with another preset")."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
 
 
 def json_schema() -> dict[str, Any]:
