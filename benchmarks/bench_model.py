@@ -92,9 +92,9 @@ def measure(args) -> dict:
     import torch
 
     from aydiv_cli.config.stage_spec import stage_values
-    from aydiv_cli.model.batch import collate
+    from aydiv_cli.model.batch import SampleBuilder, collate, image_needs
+    from aydiv_cli.model.build import build_detector, build_model
     from aydiv_cli.model.config import ModelConfig
-    from aydiv_cli.model.detector import Detector, build_detector
     from aydiv_cli.preset import loader
 
     torch.manual_seed(0)
@@ -109,14 +109,18 @@ def measure(args) -> dict:
         cfg = ModelConfig.model_validate(raw)
         for _, kind, spec in stage_values(cfg):
             spec.config = registry.get(kind, spec.name).Config.model_validate(spec.config)
-        det = Detector(cfg, ["VEHICLE", "PEDESTRIAN", "CYCLIST"])
+        classes = ["VEHICLE", "PEDESTRIAN", "CYCLIST"]
+        det = build_model(cfg, classes)
+        builder = SampleBuilder(classes, cfg, *image_needs(cfg))
         frame = waymo_like_frame(frame)
         label = "waymo-sizes gcfat-sffa-vga"
     else:
-        det = build_detector(loader.load(args.preset, overrides_for(args.preset, args.variant)))
+        loaded = loader.load(args.preset, overrides_for(args.preset, args.variant))
+        det = build_detector(loaded)
+        builder = SampleBuilder.for_preset(loaded)
         label = args.variant
     t = time.perf_counter()
-    sample = det.sample_builder()(frame)
+    sample = builder(frame)
     prep_ms = (time.perf_counter() - t) * 1000
     batch = collate([sample]).to(dev)
     det.to(dev).eval()

@@ -65,7 +65,8 @@ def run_variant(args, name: str) -> dict:
     from aydiv_cli.console import Output
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.model import checkpoints as C
-    from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.model.batch import SampleBuilder
+    from aydiv_cli.model.build import build_detector
     from aydiv_cli.predict import predict_cache
     from aydiv_cli.preset import loader
 
@@ -88,7 +89,7 @@ def run_variant(args, name: str) -> dict:
     C.load_model_state(model, C.read(out / "run/checkpoints/last.pt"), "last.pt", p, p.model)
     split = M.resolve_split(loaded, "val")
     cache = ensure_split(loaded, Path(args.cache_dir), split, Output(json_mode=True))
-    builder = model.sample_builder_for(loaded, Path(args.cache_dir), split)  # the preset's depth
+    builder = SampleBuilder.for_split(loaded, Path(args.cache_dir), split)  # the preset's depth
     res = predict_cache(model, cache, builder, list(p.dataset.classes),
                         torch.device("cpu"), p.infer.batch_size, args.workers)  # fmt: skip
     result = M.evaluate_cache(loaded, cache, res.table)
@@ -151,8 +152,8 @@ def waymo_size(args) -> dict:
 
     from aydiv_cli.data.augment import world_transform
     from aydiv_cli.data.config import WorldAugConfig
-    from aydiv_cli.model.batch import collate
-    from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.model.batch import SampleBuilder, collate
+    from aydiv_cli.model.build import build_detector
     from aydiv_cli.preset import loader
 
     raw = loader.load_raw("waymo")
@@ -163,7 +164,7 @@ def waymo_size(args) -> dict:
     frame = waymo_like_frame(next(iter(src.frames("val", "00000", limit=1))))
     torch.manual_seed(0)
     det = build_detector(loaded)
-    builder = det.sample_builder()
+    builder = SampleBuilder.for_preset(loaded)
     t = time.perf_counter()
     sample = builder(frame)
     prep = time.perf_counter() - t

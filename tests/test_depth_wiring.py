@@ -11,8 +11,8 @@ from aydiv_cli.depth.build import build_depth_cache
 from aydiv_cli.depth.cache import DepthCache
 from aydiv_cli.depth.maps import make_stage
 from aydiv_cli.depth.sparse import sparse_depth
-from aydiv_cli.model.batch import resize_depth
-from aydiv_cli.model.detector import build_detector
+from aydiv_cli.model.batch import SampleBuilder, image_needs, resize_depth
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.preset import loader
 
 SMALL = [
@@ -32,9 +32,9 @@ def setup(tmp_path_factory):
 
 def test_gcfat_gets_the_preset_depth_method_on_the_fly(setup):
     loaded, cache_dir, frames = setup
-    det = build_detector(loaded)
-    assert det.uses_depth
-    builder = det.sample_builder_for(loaded, cache_dir, "val")
+    assert build_detector(loaded).image_backbone.uses_depth
+    assert image_needs(loaded.preset.model) == (True, True)
+    builder = SampleBuilder.for_split(loaded, cache_dir, "val")
     assert builder.depth_stage.name == "ip_basic" and builder.depth_cache is None
     frame = frames[0]
     cam = frame.cameras[0]
@@ -50,8 +50,7 @@ def test_a_written_depth_cache_is_used(setup):
     loaded, cache_dir, frames = setup
     stage = make_stage(loaded)
     build_depth_cache(loaded, cache_dir, "val", Output(), stage)
-    det = build_detector(loaded)
-    builder = det.sample_builder_for(loaded, cache_dir, "val")
+    builder = SampleBuilder.for_split(loaded, cache_dir, "val")
     assert isinstance(builder.depth_cache, DepthCache)
     frame = frames[1]
     cached = builder.depth_cache.get(frame.frame_id, frame.cameras[0].name)
@@ -63,5 +62,5 @@ def test_a_written_depth_cache_is_used(setup):
 def test_models_without_depth_get_no_depth_source(setup):
     loaded, cache_dir, _ = setup
     lidar = loader.load("synth-tiny", [*SMALL, "model.image_backbone.name=conv"])
-    builder = build_detector(lidar).sample_builder_for(lidar, cache_dir, "val")
+    builder = SampleBuilder.for_split(lidar, cache_dir, "val")
     assert builder.depth_stage is None and builder.depth_cache is None

@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.cli import app
 from aydiv_cli.infer import AV2_COLUMNS
-from aydiv_cli.model.batch import collate
-from aydiv_cli.model.detector import build_detector
+from aydiv_cli.model.batch import SampleBuilder, collate
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.predictions import read_predictions
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
@@ -67,7 +67,7 @@ def test_infer_writes_predictions_av2_and_pictures(run, tmp_path):
     model = build_detector(loaded)
     model.load_state_dict(torch.load(rd.last_checkpoint, weights_only=True)["model"])
     model.eval()
-    builder = model.sample_builder()
+    builder = SampleBuilder.for_preset(loaded)
     frame = val[1]
     out = model.predict(collate([builder(frame)]))[0]
     mine = table.frame_id == frame.frame_id

@@ -13,9 +13,10 @@ from trainkit import one_thread
 from aydiv_cli import registry
 from aydiv_cli.config.stage_spec import stage_values
 from aydiv_cli.errors import UsageError
-from aydiv_cli.model.batch import collate
+from aydiv_cli.model.batch import SampleBuilder, collate
+from aydiv_cli.model.build import build_detector, build_model
 from aydiv_cli.model.config import ModelConfig
-from aydiv_cli.model.detector import LOSS_NAMES, Detector, build_detector
+from aydiv_cli.model.detector import LOSS_NAMES
 from aydiv_cli.preset import loader
 
 BACKBONES = ["gcfat", "gcvit", "swinv2", "conv"]
@@ -63,8 +64,9 @@ def frames():
 
 def run_step(combo, frames):
     torch.manual_seed(0)
-    det = build_detector(loader.load("synth-tiny", overrides(*combo)))
-    builder = det.sample_builder()
+    loaded = loader.load("synth-tiny", overrides(*combo))
+    det = build_detector(loaded)
+    builder = SampleBuilder.for_preset(loaded)
     batch = collate([builder(f) for f in frames])
     det.train()
     out = det(batch)
@@ -111,8 +113,9 @@ def test_combinations_cover_the_ablation_matrix():
 
 def test_vga_gates_lie_strictly_between_zero_and_one(frames):
     torch.manual_seed(0)
-    det = build_detector(loader.load("synth-tiny"))  # the preset: gcfat + sffa + vga
-    batch = collate([det.sample_builder()(f) for f in frames])
+    loaded = loader.load("synth-tiny")  # the preset: gcfat + sffa + vga
+    det = build_detector(loaded)
+    batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
     det.eval()
     with torch.no_grad():
         feats = det._features(batch)
@@ -129,8 +132,9 @@ def test_vga_gates_lie_strictly_between_zero_and_one(frames):
 
 def test_predict_returns_boxes_labels_scores_per_frame(frames):
     torch.manual_seed(0)
-    det = build_detector(loader.load("synth-tiny"))
-    batch = collate([det.sample_builder()(f) for f in frames])
+    loaded = loader.load("synth-tiny")
+    det = build_detector(loaded)
+    batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
     det.eval()
     preds = det(batch)  # eval mode: forward is predict
     assert len(preds) == 2
@@ -178,7 +182,7 @@ def test_model_sections_of_the_presets():
     for name in ("synth", "synth-tiny"):
         assert loader.load(name).preset.model is not None
     w = model_section("waymo")
-    det = Detector(w, ["VEHICLE", "PEDESTRIAN", "CYCLIST"])
+    det = build_model(w, ["VEHICLE", "PEDESTRIAN", "CYCLIST"])
     topo = det.topology()
     assert topo["voxel_grid_zyx"] == [41, 1504, 1504] and topo["backbone3d"]["out_channels"] == 256
     assert topo["bev"]["stride"] == 8 and topo["fusion"]["level"] == 4
@@ -207,8 +211,9 @@ def test_fusion_to_bev_switch_widens_the_conv_after_the_fusion_level():
 
 def test_fusion_only_in_the_roi_head_trains(frames):
     torch.manual_seed(0)
-    det = build_detector(loader.load("synth-tiny", ["model.fusion_to_bev=false"]))
-    batch = collate([det.sample_builder()(f) for f in frames])
+    loaded = loader.load("synth-tiny", ["model.fusion_to_bev=false"])
+    det = build_detector(loaded)
+    batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
     det.train()
     out = det(batch)
     out["total"].backward()

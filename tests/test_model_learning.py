@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from aydiv_cli.geometry import iou3d
-from aydiv_cli.model.batch import collate
-from aydiv_cli.model.detector import build_detector
+from aydiv_cli.model.batch import SampleBuilder, collate
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.preset import loader
 
 LIDAR_ONLY = [
@@ -34,8 +34,9 @@ def overfit(frames, overrides, steps: int, cpu_budget_s: float | None = None):
     torch.set_num_threads(1)
     try:
         torch.manual_seed(0)
-        det = build_detector(loader.load("synth-tiny", overrides))
-        batch = collate([det.sample_builder()(f) for f in frames])
+        loaded = loader.load("synth-tiny", overrides)
+        det = build_detector(loaded)
+        batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
         opt = torch.optim.Adam(det.parameters(), lr=3e-3)
         det.train()
         losses = []

@@ -14,8 +14,8 @@ import torch
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.console import Output
 from aydiv_cli.convert import convert_split
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.model.checkpoints import FORMAT, stages_of
-from aydiv_cli.model.detector import build_detector
 from aydiv_cli.preset import loader
 
 MICRO = """

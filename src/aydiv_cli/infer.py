@@ -63,7 +63,8 @@ def infer_run(
     from aydiv_cli.device import resolve_device
     from aydiv_cli.errors import UsageError
     from aydiv_cli.model import checkpoints as C
-    from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.model.batch import SampleBuilder
+    from aydiv_cli.model.build import build_detector
     from aydiv_cli.predictions import write_predictions
     from aydiv_cli.preset import loader
 
@@ -83,7 +84,7 @@ def infer_run(
     model = build_detector(loaded)
     C.load_model_state(model, ckpt, checkpoint, p, p.model)
     model.to(dev)
-    builder = model.sample_builder_for(loaded, cache_dir, cache_split)
+    builder = SampleBuilder.for_split(loaded, cache_dir, cache_split)
     bs = batch_size or p.infer.batch_size
     with out.progress(f"infer {cache_split}", len(cache), "frames") as bar:
         res = predict_cache(

@@ -256,7 +256,8 @@ def build_plan(
 ) -> Plan:
     """Resolve and check every run of the matrix (all rows, so reports can show every row
     already done); `only` selects the rows to run now. UsageError lists every problem."""
-    from aydiv_cli.model.detector import build_detector
+    from aydiv_cli.model.batch import image_needs
+    from aydiv_cli.model.build import check_composition
 
     global_overrides = list(global_overrides or [])
     rows = list(matrix.rows)
@@ -307,12 +308,11 @@ def build_plan(
             problems.append(f"row {row}: preset {loaded.preset.name} has no model section")
             continue
         try:
-            detector = build_detector(loaded)
+            check_composition(loaded.preset.model, loaded.preset.dataset.classes)
         except UsageError as e:
             problems.extend(f"row {row}: {line}" for line in str(e).splitlines())
             continue
-        uses_depth = detector.uses_depth
-        del detector
+        uses_depth = image_needs(loaded.preset.model)[1]
         components = _components(loaded, uses_depth)
         method = loaded.preset.depth.method
         needs_depth = uses_depth and method.name == "learned"

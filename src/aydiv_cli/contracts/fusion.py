@@ -37,22 +37,15 @@ class Fusion(nn.Module):
 
 
 class FusionStage(Stage):
-    """A fusion stage; the detector reads `voxel_level` before `build()` to pass that
-    sparse-CNN level's `voxel_channels` (None: the last level, 4 = stride 8)."""
+    """A fusion stage. Its config's `voxel_level` (when it has one, as SFFA does) names the
+    sparse-CNN level (1-based) whose non-empty voxels it fuses; absent, the last one (4 =
+    stride 8). The builder passes that level's `voxel_channels` to `build()`."""
 
     kind: ClassVar[str] = "fusion"
     #: builds a module whose features (F^SFFA) join the detector (False: `none`)
     adds_features: ClassVar[bool] = True
     #: needs image features (an image backbone)
     uses_image: ClassVar[bool] = True
-
-    @property
-    def voxel_level(self) -> int | None:
-        """Sparse-CNN level (1-based) whose non-empty voxels it fuses; None = the last one.
-
-        Read from the stage config's `voxel_level` when it has one (SFFA does).
-        """
-        return getattr(self.config, "voxel_level", None)
 
     def build(self, voxel_channels: int, image_channels: int, image_stride: int) -> Fusion | None:
         """The module, or None for `none`."""

@@ -1,6 +1,6 @@
 """From frames to network batches: samples (numpy, one per frame) and their collation.
 
-    builder = SampleBuilder.for_preset(preset)         # or detector.sample_builder()
+    builder = SampleBuilder.for_preset(preset)         # or .for_split(loaded, cache_dir, split)
     sample = builder(frame)                             # decode, resize, select classes
     sample = sample.augmented(global_transform(rotation=0.3, flip_y=True, scale=1.05))
     batch = collate([sample, ...]).to(device)
@@ -25,7 +25,7 @@ Readings chosen:
 - Depth maps are resized without blurring: when shrinking, each input-resolution pixel takes
   the nearest depth of the source pixels that fall in it (a min-pool of valid depths, so
   sparse LiDAR depth keeps every point's pixel); when enlarging, nearest neighbour.
-- Depth comes from `frame_depth` (the depth issue's `depth_for_frame`): the builder's
+- Depth comes from `depth.maps.depth_for_frame`: the builder's
   `depth_cache` / `depth_stage` when given (e.g. `DepthCache.find(...)` and
   `depth.maps.make_stage(loaded)`: completed depth, what GCFAT is meant to see), else the
   sparse LiDAR depth; or the caller passes the per-camera maps to `builder(frame, maps)`.
@@ -40,7 +40,9 @@ import numpy as np
 import torch
 
 from aydiv_cli.contracts.cameras import CameraBatch
+from aydiv_cli.depth.maps import depth_for_frame, depth_inputs
 from aydiv_cli.frames import Frame
+from aydiv_cli.preset.loader import LoadedPreset
 
 __all__ = [
     "Batch",
@@ -48,22 +50,11 @@ __all__ = [
     "SampleBuilder",
     "collate",
     "fit_size",
-    "frame_depth",
     "global_transform",
     "image_needs",
     "resize_depth",
     "scale_intrinsics",
 ]
-
-
-def frame_depth(frame: Frame, depth_cache=None, depth_stage=None) -> dict[str, np.ndarray]:
-    """{camera name: (H, W) float32 depth at the camera's resolution (0 = none)}: the one place
-    the depth source is chosen. The depth issue's `depth_for_frame`: from `depth_cache` when
-    it holds the frame, else completed on the fly by `depth_stage`, else the plain sparse
-    LiDAR depth (both None)."""
-    from aydiv_cli.depth.maps import depth_for_frame
-
-    return depth_for_frame(frame, depth_cache, depth_stage)
 
 
 # -- geometry of the network input ------------------------------------------------------------
@@ -134,12 +125,10 @@ def transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 
 def image_needs(model_cfg) -> tuple[bool, bool]:
-    """(images, depth): whether a model config's image backbone needs images and depth maps
-    (builds the image backbone stage's module to ask it; no spconv import)."""
-    if model_cfg.image_backbone.name == "none":
-        return False, False
-    module = model_cfg.image_backbone.create("image_backbone").build()
-    return module is not None, bool(module is not None and module.uses_depth)
+    """(images, depth): whether a model config's image backbone needs images and depth maps,
+    from the stage class's declared capabilities (nothing is built)."""
+    cls = model_cfg.image_backbone.stage_class("image_backbone")
+    return cls.provides_features, cls.provides_features and cls.uses_depth
 
 
 # -- samples -----------------------------------------------------------------------------------
@@ -202,6 +191,12 @@ class SampleBuilder:
         images, depth = image_needs(preset.model)
         return cls(preset.dataset.classes, preset.model, images, depth, depth_cache, depth_stage)
 
+    @classmethod
+    def for_split(cls, loaded: LoadedPreset, cache_dir, split: str) -> SampleBuilder:
+        """The builder for one cache split, with the preset's depth method (cached or live)."""
+        _, depth = image_needs(loaded.preset.model)
+        return cls.for_preset(loaded, *depth_inputs(loaded, cache_dir, split, depth))
+
     def _points(self, frame: Frame) -> np.ndarray:
         names = list(frame.point_features)
         missing = [f for f in self.point_features if f not in names]
@@ -233,7 +228,7 @@ class SampleBuilder:
         Ks = np.zeros((n, 3, 3))
         sizes = np.zeros((n, 2))
         if depth is not None and depth_maps is None:
-            depth_maps = frame_depth(frame, self.depth_cache, self.depth_stage)
+            depth_maps = depth_for_frame(frame, self.depth_cache, self.depth_stage)
         import cv2
 
         for c, cam in enumerate(frame.cameras):  # a loop over cameras

@@ -1,7 +1,7 @@
-"""The AYDIV detector assembled from its parts and stages (DESIGN §8).
+"""The AYDIV detector, composed from its built parts (the stages' modules among them).
 
-    det = build_detector(preset)                  # a Preset or LoadedPreset with `model:`
-    builder = det.sample_builder()                # frames -> samples (see model.batch)
+    det = build_detector(preset)                  # model.build: a Preset or LoadedPreset
+    builder = SampleBuilder.for_preset(preset)    # frames -> samples (see model.batch)
     det.train(); out = det(batch)                 # {"rpn_cls", ..., "total", "stats"}
     det.eval(); frames = det.predict(batch)       # [{"boxes", "labels", "scores"}, ...]
 
@@ -22,10 +22,6 @@ LiDAR voxel features on their way to the BEV (the following sparse convs and the
 image evidence, e.g. what tells the LiDAR-identical distractors apart from objects), and pool
 the RoI grid's LiDAR features from the LiDAR-only voxel features, so F_L and F_S stay the two
 separate inputs the VGA weighs. Off: F^SFFA only reaches the RoI head.
-
-Combinations: `roi_fusion` vga/concat need an image backbone; with `fusion: sffa` their image
-grid features are pooled from F^SFFA, with `fusion: none` sampled from the image maps; an
-image backbone or an SFFA whose output nothing consumes is a usage error.
 """
 
 from __future__ import annotations
@@ -33,10 +29,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from aydiv_cli.errors import UsageError
-from aydiv_cli.model.anchors import AnchorGenerator
+from aydiv_cli.contracts.fusion import Fusion
+from aydiv_cli.contracts.image_backbone import ImageBackbone
 from aydiv_cli.model.backbone3d import SparseBackbone3D
-from aydiv_cli.model.batch import Batch, SampleBuilder
+from aydiv_cli.model.batch import Batch
 from aydiv_cli.model.bev import BEVBackbone
 from aydiv_cli.model.config import ModelConfig
 from aydiv_cli.model.image.common import encode_cameras
@@ -49,77 +45,31 @@ LOSS_NAMES = ("rpn_cls", "rpn_box", "rpn_dir", "rcnn_cls", "rcnn_reg", "rcnn_cor
 
 
 class Detector(nn.Module):
-    def __init__(self, cfg: ModelConfig, classes: list[str]):
+    """The detector composed from built parts (see `model.build` for preset -> parts)."""
+
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        classes: list[str],
+        *,
+        image_backbone: ImageBackbone | None,
+        fusion: Fusion | None,
+        fusion_level: int,
+        backbone3d: SparseBackbone3D,
+        bev: BEVBackbone,
+        rpn: RPNHead,
+        roi_head: RoIHead,
+    ):
         super().__init__()
         self.cfg = cfg
         self.classes = list(classes)
-        vx = cfg.voxel
-        gx, gy, gz = vx.grid_size()
-        # OpenPCDet's sparse shape: one extra (empty) cell on top in z
-        grid_zyx = (gz + 1, gy, gx)
-
-        self.image_backbone = cfg.image_backbone.create("image_backbone").build()
-        ib = self.image_backbone
-        ch = cfg.backbone3d.channels
-        fusion_stage = cfg.fusion.create("fusion")
-        # the fusion stage names its level (`FusionStage.voxel_level`), None = the last (4)
-        fl = fusion_stage.voxel_level
-        fl = 4 if fl is None else int(fl)
-        if not 1 <= fl <= 4:
-            raise UsageError(f"model.fusion.config.voxel_level must be 1..4, got {fl}")
-        self.fusion_level = fl
-        self.fusion = None
-        if ib is not None:
-            self.fusion = fusion_stage.build(ch[fl - 1], ib.out_channels, ib.stride)
-        elif cfg.fusion.name != "none":
-            raise UsageError(f"model.fusion {cfg.fusion.name} needs an image_backbone")
-        extra = (
-            {fl: self.fusion.out_channels} if self.fusion is not None and cfg.fusion_to_bev else {}
-        )
-        self.backbone3d = SparseBackbone3D(
-            len(vx.point_features), grid_zyx, cfg.backbone3d, extra, cfg.bn_momentum
-        )
-        bb = self.backbone3d
-        self.bev = BEVBackbone(bb.out_channels, bb.bev_stride, cfg.bev, cfg.bn_momentum)
-
-        missing = [c for c in self.classes if c not in cfg.rpn.anchors]
-        if missing:
-            raise UsageError(
-                f"model.rpn.anchors has no anchor for class(es) {', '.join(missing)} "
-                f"(has: {', '.join(cfg.rpn.anchors)})"
-            )
-        cell = (vx.voxel_size[0] * self.bev.stride, vx.voxel_size[1] * self.bev.stride)
-        anchors = AnchorGenerator([cfg.rpn.anchors[c] for c in self.classes], vx.point_range, cell)
-        self.rpn = RPNHead(self.bev.out_channels, len(self.classes), anchors, cfg.rpn)
-
-        rf_stage = cfg.roi_fusion.create("roi_fusion")
-        uses_image = bool(getattr(type(rf_stage), "uses_image", True))
-        if uses_image and ib is None:
-            raise UsageError(f"model.roi_fusion {cfg.roi_fusion.name} needs an image_backbone")
-        if ib is not None and self.fusion is None and not uses_image:
-            raise UsageError(
-                f"model.image_backbone {cfg.image_backbone.name} is unused: with fusion none, "
-                "roi_fusion must use the image (vga or concat)"
-            )
-        if self.fusion is not None and not cfg.fusion_to_bev and not uses_image:
-            raise UsageError("F^SFFA is unused: set fusion_to_bev or an image roi_fusion")
-        if not uses_image:
-            image_mode, image_channels = None, 0
-        elif self.fusion is not None:
-            image_mode, image_channels = "sffa", self.fusion.out_channels
-        else:
-            image_mode, image_channels = "camera", ib.out_channels
-        levels = {p.level: ch[p.level - 1] for p in cfg.roi_head.pool_levels}
-        self.roi_head = RoIHead(
-            levels,
-            len(self.classes),
-            rf_stage,
-            cfg.roi_head,
-            image_mode,
-            image_channels,
-            image_stride=ib.stride if ib is not None else 1,
-            bn_momentum=cfg.bn_momentum,
-        )
+        self.image_backbone = image_backbone
+        self.fusion_level = fusion_level
+        self.fusion = fusion
+        self.backbone3d = backbone3d
+        self.bev = bev
+        self.rpn = rpn
+        self.roi_head = roi_head
 
         # one BatchNorm momentum for every part, the stages' modules included
         for mod in self.modules():
@@ -127,23 +77,6 @@ class Detector(nn.Module):
                 mod.momentum = cfg.bn_momentum
 
     # -- what the parts report -------------------------------------------------------------------
-
-    @property
-    def uses_depth(self) -> bool:
-        return bool(self.image_backbone is not None and self.image_backbone.uses_depth)
-
-    def sample_builder(self, depth_cache=None, depth_stage=None) -> SampleBuilder:
-        """Frames -> samples as this detector needs them (see `model.batch.SampleBuilder`)."""
-        ib = self.image_backbone
-        return SampleBuilder(
-            self.classes, self.cfg, ib is not None, self.uses_depth, depth_cache, depth_stage
-        )
-
-    def sample_builder_for(self, loaded, cache_dir, split: str) -> SampleBuilder:
-        """The builder for one cache split, with the preset's depth method (cached or live)."""
-        from aydiv_cli.depth.maps import depth_inputs
-
-        return self.sample_builder(*depth_inputs(loaded, cache_dir, split, self.uses_depth))
 
     def parts(self) -> dict[str, nn.Module | None]:
         return {
@@ -279,11 +212,3 @@ class Detector(nn.Module):
             proposals["rois"], feats["levels"], feats["sffa"], feats["image"], batch.cameras
         )
         return self.roi_head.postprocess(cls, reg, proposals)
-
-
-def build_detector(preset) -> Detector:
-    """The detector of a preset (`Preset` or `LoadedPreset`), each stage from the registry."""
-    preset = getattr(preset, "preset", preset)
-    if getattr(preset, "model", None) is None:
-        raise UsageError(f"preset {preset.name} has no model section")
-    return Detector(preset.model, preset.dataset.classes)

@@ -48,8 +48,8 @@ from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
 from aydiv_cli.errors import AydivError, DataError, UsageError
 from aydiv_cli.model import checkpoints as C
-from aydiv_cli.model.batch import collate
-from aydiv_cli.model.detector import build_detector
+from aydiv_cli.model.batch import SampleBuilder, collate
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.predict import merge_tables, predict_cache
 from aydiv_cli.preset import loader
 from aydiv_cli.preset.loader import LoadedPreset
@@ -239,12 +239,10 @@ class Trainer:
         self.model = build_detector(loaded).to(self.device)
         uses_images = self.model.image_backbone is not None
         check_region(p.augment, uses_images)
-        self.builder = self.model.sample_builder_for(
-            loaded, self.opts.cache_dir, p.dataset.splits.train
-        )
+        self.builder = SampleBuilder.for_split(loaded, self.opts.cache_dir, p.dataset.splits.train)
         self.val_builder = None
         if self.val_cache is not None:
-            self.val_builder = self.model.sample_builder_for(
+            self.val_builder = SampleBuilder.for_split(
                 loaded, self.opts.cache_dir, self.val_cache.path.name
             )
         point_range = p.model.voxel.point_range
