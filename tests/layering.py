@@ -82,12 +82,10 @@ class Violation:
 
 def component(module: str) -> str | None:
     """The component a module belongs to: the longest matching prefix (the root exactly)."""
-    best = None
-    for c in LAYER_OF:
-        if module == c or (c != "aydiv_cli" and module.startswith(c + ".")):
-            if best is None or len(c) > len(best):
-                best = c
-    return best
+    matches = [
+        c for c in LAYER_OF if module == c or (c != "aydiv_cli" and module.startswith(c + "."))
+    ]
+    return max(matches, key=len, default=None)
 
 
 def _type_checking(node: ast.If) -> bool:
