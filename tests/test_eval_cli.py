@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import REFERENCE
 from typer.testing import CliRunner
 
 from aydiv_cli.cache import FrameCache
@@ -20,8 +20,6 @@ from aydiv_cli.evaluate import gt_from_cache
 from aydiv_cli.predictions import BoxTable, write_predictions
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
-
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 
 
 @pytest.fixture(scope="session")

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from aydiv_stages.metrics.av2 import Av2Config, Av2Metric
+from conftest import REFERENCE
 
 from aydiv_cli.metrics.av2 import Av2Settings, evaluate_av2
 from aydiv_cli.predictions import BoxTable, read_predictions, read_reference_gt
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 AV2_CASES = sorted(p.parent.name for p in (REFERENCE / "av2").glob("*/expected.json"))
 RV = "REGULAR_VEHICLE"
 

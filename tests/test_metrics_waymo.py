@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from aydiv_stages.metrics.waymo import WaymoConfig, WaymoMetric
+from conftest import REFERENCE
 from scipy.optimize import linear_sum_assignment
 
 from aydiv_cli.geometry import iou3d
@@ -22,7 +22,6 @@ from aydiv_cli.metrics.waymo import (
 )
 from aydiv_cli.predictions import BoxTable, read_predictions, read_reference_gt
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 WAYMO_CASES = sorted(p.parent.name for p in (REFERENCE / "waymo").glob("*/expected.json"))
 CAR = (4.5, 2.0, 1.6)
 PED = (0.8, 0.8, 1.8)

@@ -152,7 +152,7 @@ def test_test_split_has_no_boxes_and_logs_are_units(tmp_path, scene):
     s1, cache = convert("av2", tmp_path, tmp_path / "c", "test", segments=["log-u"])
     assert [f.segment for f in cache] == ["log-u", "log-u"]  # one log, addressed by its id
     s2, cache = convert("av2", tmp_path, tmp_path / "c", "test")
-    assert s2.units_done == 1 and s2.units_skipped_complete == 1
+    assert s2.units_done == 1 and s2.units_already_complete == 1
     assert sorted(f.segment for f in cache) == ["log-t", "log-u", "log-u"]
     assert all(len(f.boxes) == 0 for f in cache)
     _, again = convert("av2", tmp_path, tmp_path / "d", "test")

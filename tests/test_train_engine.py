@@ -14,6 +14,7 @@ from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.model import checkpoints as C
 from aydiv_cli.model import detector as det_mod
+from aydiv_cli.model.build import build_detector
 from aydiv_cli.preset import loader
 from aydiv_cli.train.engine import TrainingDiverged, TrainOptions, train
 
@@ -127,9 +128,9 @@ def test_checkpoint_of_another_model_names_the_module(micro, tmp_path):
          "model.backbone3d.channels=[8,16,32,24]"],
     )  # fmt: skip
     torch.manual_seed(0)
-    ckpt = {"format": C.FORMAT, "model": det_mod.build_detector(lidar).state_dict(),
+    ckpt = {"format": C.FORMAT, "model": build_detector(lidar).state_dict(),
             "preset": "synth-micro", "stages": C.stages_of(lidar.preset.model)}  # fmt: skip
-    model = det_mod.build_detector(other)
+    model = build_detector(other)
     with pytest.raises(DataError) as e:
         C.load_model_state(model, ckpt, "x.pt", other.preset, other.preset.model)
     msg = str(e.value)
@@ -191,20 +192,20 @@ def test_ctrl_c_during_validation_leaves_it_pending(micro, tmp_path, monkeypatch
     import os
     import signal
 
-    from aydiv_cli.train import engine
+    from aydiv_cli.train import validation
 
-    orig = engine.predict_cache
+    orig = validation.predict_cache
 
     def interrupted(*a, **k):
         os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C while validating
         return orig(*a, **k)
 
-    monkeypatch.setattr(engine, "predict_cache", interrupted)
+    monkeypatch.setattr(validation, "predict_cache", interrupted)
     s = _train(micro, tmp_path / "v", "train.epochs=1")
     assert (s.stopped, s.epoch, s.global_step) == ("interrupted", 1, 4)
     ck = load_checkpoint(tmp_path / "v/checkpoints/last.pt")
     assert ck["val_pending"] and ck["epoch"] == 1 and ck["best"] is None
-    monkeypatch.setattr(engine, "predict_cache", orig)
+    monkeypatch.setattr(validation, "predict_cache", orig)
     s = _train(micro, tmp_path / "v", "train.epochs=1", resume=True)
     assert s.stopped == "completed" and s.best is not None and s.best["epoch"] == 1
     kinds = [r["kind"] for r in read_jsonl(tmp_path / "v/metrics.jsonl")]

@@ -23,9 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from aydiv_cli.cache import FrameCache, locked_manifest, split_dir, write_shard
+from aydiv_cli import registry
+from aydiv_cli.cache import FrameCache, open_split, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
-from aydiv_cli.cache.units import run_units
+from aydiv_cli.cache.units import SplitFill, UnitResult, run_units
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.source import OnError, SourceStage
 from aydiv_cli.errors import DataError, UsageError
@@ -36,17 +37,6 @@ UNLABELLED = "(unlabelled)"
 
 
 @dataclass
-class UnitResult:
-    unit: str
-    record: dict[str, Any]
-    points: int = 0
-    boxes: Counter = field(default_factory=Counter)
-    nonfinite_points: int = 0
-    skipped: list[tuple[str, str]] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-
-
-@dataclass
 class SplitSummary:
     split: str
     path: str
@@ -54,14 +44,13 @@ class SplitSummary:
     points: int = 0
     boxes: Counter = field(default_factory=Counter)
     units_done: int = 0
-    units_skipped_complete: int = 0
+    units_already_complete: int = 0
     nonfinite_points: int = 0
     skipped: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
     complete: bool = False
 
     def add(self, r: UnitResult) -> None:
-        self.units_done += 1
         self.nonfinite_points += r.nonfinite_points
         self.skipped.extend(r.skipped)
 
@@ -82,7 +71,7 @@ class SplitSummary:
             "points": self.points,
             "boxes": dict(sorted(self.boxes.items())),
             "units_converted": self.units_done,
-            "units_already_complete": self.units_skipped_complete,
+            "units_already_complete": self.units_already_complete,
             "nonfinite_points_dropped": self.nonfinite_points,
             "skipped": [{"file": f, "reason": r} for f, r in self.skipped],
             "seconds": round(self.seconds, 3),
@@ -135,8 +124,10 @@ def _convert_unit(
     source: SourceStage, split: str, unit: str, limit: int | None, out_dir: Path, tick=None
 ) -> UnitResult:
     result = UnitResult(unit, {})
+    points, boxes = 0, Counter()
 
     def frames():
+        nonlocal points
         for frame in source.frames(split, unit, limit=limit):
             frame, dropped = sanitize_frame(frame)
             if dropped:
@@ -144,8 +135,8 @@ def _convert_unit(
                 result.warnings.append(
                     f"frame {frame.frame_id}: dropped {dropped} non-finite points"
                 )
-            result.points += len(frame.points)
-            result.boxes.update(UNLABELLED if lb is None else lb for lb in frame.boxes.label)
+            points += len(frame.points)
+            boxes.update(UNLABELLED if lb is None else lb for lb in frame.boxes.label)
             if tick is not None:
                 tick(1)
             yield frame
@@ -154,17 +145,15 @@ def _convert_unit(
         result.record = write_shard(out_dir, unit, frames(), source.point_features())
     except OSError as e:
         raise DataError(f"{out_dir}: cannot write the cache shard ({e.strerror or e})") from None
-    result.record.update(points=result.points, boxes=dict(sorted(result.boxes.items())))
+    result.record.update(points=points, boxes=dict(sorted(boxes.items())))
     result.skipped = list(source.skipped)
     source.skipped.clear()
     return result
 
 
-def _unit_state(resolved: dict, source_dir, on_error, split: str, out_dir: str):
-    """Per process: a source stage built from the resolved preset, with where it writes."""
-    from aydiv_cli.preset.loader import load_resolved
-
-    source = make_source(load_resolved(resolved, "preset"), source_dir, on_error)
+def _unit_state(name: str, config, source_dir, on_error, split: str, out_dir: str):
+    """Per process: the preset's source stage (from its resolved config), with where it writes."""
+    source = registry.create("source", name, config, source_dir=source_dir, on_error=on_error)
     return source, split, Path(out_dir)
 
 
@@ -223,15 +212,13 @@ def convert_split(
         "units": planned,
         "unit_order": source_order,
     }
-    with locked_manifest(out_dir, init) as manifest:
-        todo = [u for u in units if not manifest.shard_ok(u.name)]
-    summary.units_skipped_complete = len(units) - len(todo)
+    fill = SplitFill(out_dir, init, [u.name for u in units])
+    todo = [u for u in units if u.name in set(fill.todo)]
+    summary.units_already_complete = fill.units_already_complete
 
     def record(result: UnitResult) -> None:
-        for w in result.warnings:
-            out.warn(w)
-        with locked_manifest(out_dir, init) as m:
-            m.shards[result.unit] = result.record
+        fill.record(result, out)
+        summary.units_done = fill.units_done
         summary.add(result)
 
     known = all(u.frames is not None for u in todo)
@@ -246,11 +233,11 @@ def convert_split(
                 record(result)
                 left -= result.record["frames"]
         else:
-            state = (loaded.resolved, source_dir, on_error, split, str(out_dir))
+            spec = loaded.resolved["source"]
+            state = (spec["name"], spec["config"], source_dir, on_error, split, str(out_dir))
             names = [u.name for u in todo]
             run_units(names, _unit_job, _unit_state, state, workers, bar, record)
-    with locked_manifest(out_dir, init) as manifest:
-        summary.totals_from(manifest)
+    summary.totals_from(fill.manifest())
     summary.seconds = time.perf_counter() - t0
     return summary
 
@@ -258,18 +245,21 @@ def convert_split(
 def ensure_split(
     loaded: LoadedPreset, cache_dir: Path, split: str, out: Output, preset_ref: str | None = None
 ) -> FrameCache:
-    """The cache of `split`; a synthetic source is generated on the fly when missing."""
+    """The cache of `split` (`cache.open_split`). The one explicit path that converts on the way
+    to training, inference, evaluation or depth: a generative source (synth, no source
+    directory) is generated when missing; for real data the error names the `aydiv convert`
+    command to run, and nothing is converted."""
     path = split_dir(cache_dir, loaded.preset.dataset.name, split)
-    try:
-        return FrameCache(path)
-    except DataError:
-        if loaded.preset.source.stage_class("source").needs_source_dir:
-            ref = preset_ref or loaded.preset.name
-            raise DataError(
-                f"{path}: no complete frame cache for preset {loaded.preset.name!r} split "
-                f"{split!r}; create it with: aydiv convert --preset {ref} --split {split} "
-                f"--source-dir DIR --cache-dir {cache_dir}"
-            ) from None
+    cache = open_split(cache_dir, loaded.preset.dataset.name, split)
+    if cache is not None:
+        return cache
+    if loaded.preset.source.stage_class("source").needs_source_dir:
+        ref = preset_ref or loaded.preset.name
+        raise DataError(
+            f"{path}: no complete frame cache for preset {loaded.preset.name!r} split "
+            f"{split!r}; create it with: aydiv convert --preset {ref} --split {split} "
+            f"--source-dir DIR --cache-dir {cache_dir}"
+        )
     out.info(
         f"no cache for {loaded.preset.dataset.name}/{split} yet: generating it from the "
         f"{loaded.preset.source.name} source into {path}"

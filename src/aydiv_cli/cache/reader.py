@@ -25,6 +25,15 @@ def split_dir(cache_dir: str | os.PathLike, dataset: str, split: str) -> Path:
     return Path(cache_dir) / dataset / split
 
 
+def open_split(cache_dir: str | os.PathLike, dataset: str, split: str) -> FrameCache | None:
+    """The complete frame cache of one split, or None when there is none (yet): cache access
+    never converts anything (`convert.ensure_split` generates synthetic splits, explicitly)."""
+    try:
+        return FrameCache(split_dir(cache_dir, dataset, split))
+    except DataError:
+        return None
+
+
 class ShardFiles:
     """Parquet files opened lazily, one handle per file and process.
 

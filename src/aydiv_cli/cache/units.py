@@ -13,9 +13,52 @@ from __future__ import annotations
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+from aydiv_cli.cache.manifest import Manifest, locked_manifest
+
 _state: dict[str, Any] = {}
+
+
+@dataclass
+class UnitResult:
+    """What one work unit produced: its manifest record and what to tell about it."""
+
+    unit: str
+    record: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (file, reason), skipped input
+    nonfinite_points: int = 0
+
+
+class SplitFill:
+    """Filling one split directory shard by shard, resumably (what `convert` and `depth` share):
+    the units its manifest does not hold yet, and each finished unit recorded under the lock.
+
+        fill = SplitFill(out_dir, init, units)          # init: the manifest's identity
+        for unit in fill.todo: fill.record(job(unit), out)
+        manifest = fill.manifest()                      # for the split's totals
+    """
+
+    def __init__(self, out_dir: Path, init: dict[str, Any], units: Sequence[str]):
+        self.out_dir, self.init = out_dir, init
+        with locked_manifest(out_dir, init) as manifest:
+            self.todo = [u for u in units if not manifest.shard_ok(u)]
+        self.units_already_complete = len(units) - len(self.todo)
+        self.units_done = 0
+
+    def record(self, result: UnitResult, out) -> None:
+        for w in result.warnings:
+            out.warn(w)
+        with locked_manifest(self.out_dir, self.init) as m:
+            m.shards[result.unit] = result.record
+        self.units_done += 1
+
+    def manifest(self) -> Manifest:
+        with locked_manifest(self.out_dir, self.init) as manifest:
+            return manifest
 
 
 def _init(init: Callable, init_args: tuple, queue) -> None:

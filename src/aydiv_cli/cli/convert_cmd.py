@@ -111,7 +111,7 @@ def convert(
             f"{s.frames:,}",
             f"{s.points:,}",
             *(f"{s.boxes.get(c, 0):,}" for c in classes),
-            f"{s.units_done}/{s.units_skipped_complete}",
+            f"{s.units_done}/{s.units_already_complete}",
             f"{s.seconds:.1f}",
             "complete" if s.complete else "incomplete",
         )

@@ -41,7 +41,3 @@ class CameraBatch:
     @property
     def batch_size(self) -> int:
         return self.images.shape[0]
-
-    @property
-    def num_cameras(self) -> int:
-        return self.images.shape[1]

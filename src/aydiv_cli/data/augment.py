@@ -280,10 +280,6 @@ class Augmenter:
             else None
         )
 
-    @property
-    def needs_database(self) -> bool:
-        return self.cfg.enabled and self.cfg.gt_sampling.enabled
-
     def frame(self, frame: Frame, rngs) -> tuple[Frame, dict[str, int]]:
         stats = {"pasted": 0, "moved": 0}
         if not self.cfg.enabled:

@@ -9,16 +9,16 @@ thread), and the parent records finished shards under the manifest lock.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
 
-from aydiv_cli.cache import FrameCache, locked_manifest
+from aydiv_cli.cache import FrameCache
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.schema import table_to_frames
-from aydiv_cli.cache.units import run_units
+from aydiv_cli.cache.units import SplitFill, UnitResult, run_units
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
@@ -28,13 +28,6 @@ from aydiv_cli.depthmap import encode_depth_png
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame
 from aydiv_cli.preset.loader import LoadedPreset
-
-
-@dataclass
-class UnitResult:
-    unit: str
-    record: dict[str, Any]
-    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -202,16 +195,13 @@ def build_depth_cache(
         "preset_hash": loaded.hash,
         "units": units,
     }
-    with locked_manifest(out_dir, init) as manifest:
-        todo = [u for u in units if not manifest.shard_ok(u)]
-    summary.units_already_complete = len(units) - len(todo)
+    fill = SplitFill(out_dir, init, units)
+    todo = fill.todo
+    summary.units_already_complete = fill.units_already_complete
 
     def record(result: UnitResult) -> None:
-        for w in result.warnings:
-            out.warn(w)
-        with locked_manifest(out_dir, init) as m:
-            m.shards[result.unit] = result.record
-        summary.units_done += 1
+        fill.record(result, out)
+        summary.units_done = fill.units_done
 
     total = sum(frames.manifest.shards[u]["frames"] for u in todo)
     with out.progress(f"depth {split} ({stage.name})", total, unit="frames") as bar:
@@ -222,8 +212,7 @@ def build_depth_cache(
             state = (loaded.resolved, str(frames.path), device, str(out_dir))
             run_units(todo, _unit_job, _unit_state, state, workers, bar, record)
         work_seconds = bar.seconds
-    with locked_manifest(out_dir, init) as manifest:
-        summary.totals_from(manifest)
+    summary.totals_from(fill.manifest())
     summary.seconds = time.perf_counter() - t0
     if total and work_seconds > 0:
         summary.frames_per_s = round(total / work_seconds, 2)

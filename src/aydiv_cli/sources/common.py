@@ -111,13 +111,6 @@ def chunk_units(items: Sequence[str], per_unit: int) -> list[tuple[WorkUnit, lis
     return out
 
 
-def finite_or_bad(values: np.ndarray, path, field: str) -> np.ndarray:
-    """`values` unchanged, or BadFile naming the field when any is NaN / inf."""
-    if not np.isfinite(values).all():
-        raise BadFile(path, f"non-finite value in {field}")
-    return values
-
-
 class FolderSplits:
     """Mixin for sources whose splits are the data-holding sub-folders of `source_dir`.
 

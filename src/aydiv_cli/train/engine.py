@@ -1,4 +1,5 @@
-"""The training engine behind `aydiv train`.
+"""The training engine behind `aydiv train`: the loop (this module); its checkpoint policy
+(`checkpoint_policy`), validation (`validation`) and progress / logging (`progress`).
 
     summary = train(loaded_preset, TrainOptions(out=Path("runs/x"), cache_dir=...), Output())
 
@@ -40,23 +41,22 @@ from torch.utils.data import DataLoader
 
 from aydiv_cli import evaluate as M
 from aydiv_cli.cache import FrameCache
-from aydiv_cli.checkpoint import rng_state, save_checkpoint, set_rng_state
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.data.augment import Augmenter, check_region
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
-from aydiv_cli.errors import AydivError, DataError, UsageError
-from aydiv_cli.model import checkpoints as C
+from aydiv_cli.errors import AydivError, UsageError
 from aydiv_cli.model.batch import SampleBuilder, collate
 from aydiv_cli.model.build import build_detector
-from aydiv_cli.predict import merge_tables, predict_cache
-from aydiv_cli.preset import loader
 from aydiv_cli.preset.loader import LoadedPreset
 from aydiv_cli.rundir import RunDir
+from aydiv_cli.train.checkpoint_policy import CheckpointPolicy
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
 from aydiv_cli.train.optim import build_optimizer, build_scheduler
+from aydiv_cli.train.progress import Progress, _Means, _Quiet
+from aydiv_cli.train.validation import Validation
 
 __all__ = ["TrainOptions", "TrainSummary", "TrainingDiverged", "train"]
 
@@ -114,19 +114,6 @@ class TrainSummary:
         return d
 
 
-class _Quiet(Output):
-    """What non-zero ranks print: nothing."""
-
-    def __init__(self):
-        super().__init__(json_mode=True)
-
-    def info(self, message: str) -> None:
-        pass
-
-    def warn(self, message: str) -> None:
-        pass
-
-
 class StopSignal:
     """SIGINT / SIGTERM -> a stop request honoured at the next step boundary; a second
     SIGINT raises KeyboardInterrupt at once."""
@@ -160,41 +147,6 @@ def _loss_terms(out: dict) -> dict[str, torch.Tensor]:
     return {k: v for k, v in out.items() if k != "stats" and isinstance(v, torch.Tensor)}
 
 
-class _Means:
-    """Running sums of named values (loss terms, stats) and frame counts; plain data."""
-
-    def __init__(self, state: dict | None = None):
-        state = state or {}
-        self.sums: dict[str, float] = dict(state.get("sums", {}))
-        self.count = int(state.get("count", 0))
-        self.frames = int(state.get("frames", 0))
-        self.seconds = float(state.get("seconds", 0.0))
-
-    def add(self, values: dict[str, float]) -> None:
-        for k, v in values.items():
-            self.sums[k] = self.sums.get(k, 0.0) + v
-        self.count += 1
-
-    def tick(self, frames: int, seconds: float) -> None:
-        self.frames += frames
-        self.seconds += seconds
-
-    @property
-    def frames_per_s(self) -> float:
-        return self.frames / self.seconds if self.seconds > 0 else 0.0
-
-    def means(self) -> dict[str, float]:
-        return {k: v / max(1, self.count) for k, v in self.sums.items()}
-
-    def state(self) -> dict:
-        return {
-            "sums": dict(self.sums),
-            "count": self.count,
-            "frames": self.frames,
-            "seconds": self.seconds,
-        }
-
-
 def train(loaded: LoadedPreset, opts: TrainOptions, out: Output) -> TrainSummary:
     ctx = init_distributed(opts.device)
     try:
@@ -203,7 +155,9 @@ def train(loaded: LoadedPreset, opts: TrainOptions, out: Output) -> TrainSummary
         ctx.close()
 
 
-class Trainer:
+class Trainer(CheckpointPolicy, Validation, Progress):
+    """The loop; checkpoint policy, validation and progress come from their mixins."""
+
     def __init__(self, loaded: LoadedPreset, opts: TrainOptions, out: Output, ctx: DistContext):
         self.loaded, self.opts, self.out, self.ctx = loaded, opts, out, ctx
         p = loaded.preset
@@ -306,87 +260,6 @@ class Trainer:
     def _cache(self, split: str) -> FrameCache:
         return ensure_split(self.loaded, self.opts.cache_dir, split, self.out, self.opts.preset_ref)
 
-    def _check_run_dir(self) -> None:
-        run, last = self.run_dir, self.run_dir.last_checkpoint
-        if self.opts.resume:
-            if not last.is_file():
-                raise DataError(f"{run.path}: nothing to resume (no {last.relative_to(run.path)})")
-            stored = loader.load_run(run)
-            if stored.hash != self.loaded.hash:
-                keys = loader.differing_keys(stored.resolved, self.loaded.resolved)
-                raise UsageError(
-                    f"{run.path}: the run was trained with a different preset (differs in "
-                    f"{', '.join(keys[:5]) or 'its hash'}); resume with the run's own preset "
-                    "(drop --preset/--set) or train into a new --out"
-                )
-        elif last.is_file():
-            raise UsageError(
-                f"{run.path} already holds a run ({last.relative_to(run.path)}); continue it "
-                "with --resume, or choose another --out"
-            )
-
-    def _restore(self) -> None:
-        path = self.run_dir.last_checkpoint
-        ckpt = C.read(path)
-        C.load_model_state(self.module, ckpt, path, self.loaded.preset, self.loaded.preset.model)
-        try:
-            self.optimizer.load_state_dict(ckpt["optimizer"])
-            self.scheduler.load_state_dict(ckpt["scheduler"])
-            if self.scaler is not None and ckpt.get("scaler"):
-                self.scaler.load_state_dict(ckpt["scaler"])
-        except (KeyError, ValueError, RuntimeError) as e:
-            raise DataError(f"{path}: optimiser / scheduler state does not fit ({e})") from None
-        self.epoch, self.step = int(ckpt["epoch"]), int(ckpt["step"])
-        self.global_step = int(ckpt["global_step"])
-        self.val_pending = bool(ckpt.get("val_pending", False))
-        self.best, self.last_val = ckpt.get("best"), ckpt.get("last_val")
-        self.nonfinite = int(ckpt.get("nonfinite", 0))
-        self.skipped = int(ckpt.get("skipped", 0))
-        self.window = _Means(ckpt.get("log_window"))
-        self.epoch_means = _Means(ckpt.get("log_epoch"))
-        if ckpt.get("rng"):
-            set_rng_state(ckpt["rng"])
-
-    # -- checkpoints ------------------------------------------------------------------------
-
-    def _state(self) -> dict[str, Any]:
-        p = self.loaded.preset
-        return {
-            "format": C.FORMAT,
-            "model": self.module.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
-            "scaler": self.scaler.state_dict() if self.scaler is not None else None,
-            "epoch": self.epoch,
-            "step": self.step,
-            "global_step": self.global_step,
-            "val_pending": self.val_pending,
-            "best": self.best,
-            "last_val": self.last_val,
-            "nonfinite": self.nonfinite,
-            "skipped": self.skipped,
-            "log_window": self.window.state(),
-            "log_epoch": self.epoch_means.state(),
-            "rng": rng_state(),
-            "preset": p.name,
-            "preset_hash": self.loaded.hash,
-            "stages": C.stages_of(p.model),
-            "classes": self.classes,
-            "world_size": self.ctx.world,
-        }
-
-    def _save(self, epoch_file: bool = False, best: bool = False) -> None:
-        if not self.ctx.is_main:
-            return
-        state = self._state()
-        ck = self.run_dir.checkpoints
-        save_checkpoint(self.run_dir.last_checkpoint, state)
-        if epoch_file:
-            save_checkpoint(C.epoch_file(ck, self.epoch), state)
-            C.prune(ck, self.cfg.checkpoint.keep)
-        if best:
-            save_checkpoint(self.run_dir.best_checkpoint, state)
-
     # -- the loop ---------------------------------------------------------------------------
 
     def run(self) -> TrainSummary:
@@ -464,10 +337,6 @@ class Trainer:
                 stopped = self._stop_reason(started) or "interrupted"
                 self._save()
         return self._finish(stopped, started, frames_done)
-
-    def _epoch_due(self) -> bool:
-        every = self.cfg.checkpoint.every
-        return self.epoch % every == 0 or self.epoch == self.cfg.epochs
 
     def _stop_reason(self, started: float) -> str | None:
         """Why to stop now (the same answer on every rank), or None."""
@@ -561,36 +430,6 @@ class Trainer:
                 f"frames; {kept}"
             )
 
-    def _reduced_means(self, means: _Means) -> dict[str, float]:
-        m = means.means()
-        if not self.ctx.distributed or not m:
-            return m
-        keys = sorted(m)
-        t = torch.tensor([m[k] for k in keys], dtype=torch.float64, device=self._comm())
-        torch.distributed.all_reduce(t)
-        return dict(zip(keys, (t / self.ctx.world).tolist(), strict=True))
-
-    def _split(self, m: dict[str, float]) -> dict[str, Any]:
-        loss = {k: round(v, 6) for k, v in m.items() if "/" not in k and k != "grad_norm"}
-        stats = {k.split("/", 1)[1]: round(v, 6) for k, v in m.items() if k.startswith("stats/")}
-        return {"loss": loss, "stats": stats, "grad_norm": round(m.get("grad_norm", 0.0), 6)}
-
-    def _log_window(self) -> None:
-        m = self._reduced_means(self.window)
-        if self.log is not None and self.window.count:
-            self.log.write(
-                "step", epoch=self.epoch + 1, step=self.step, global_step=self.global_step,
-                lr=self.optimizer.param_groups[0]["lr"],
-                frames_per_s=round(self.window.frames_per_s, 3), **self._split(m),
-            )  # fmt: skip
-        self._last_loss = m.get("total", getattr(self, "_last_loss", None))
-        self.window = _Means()
-
-    def _status(self) -> str:
-        loss = getattr(self, "_last_loss", None)
-        lr = self.optimizer.param_groups[0]["lr"]
-        return (f"loss {loss:.3f} " if loss is not None else "") + f"lr {lr:.2e}"
-
     def _end_epoch(self) -> None:
         m = self._reduced_means(self.epoch_means)
         frames, seconds = self.epoch_means.frames, self.epoch_means.seconds
@@ -613,52 +452,6 @@ class Trainer:
             self.val_cache is not None and every and
             (self.epoch % every == 0 or self.epoch == self.cfg.epochs)
         )  # fmt: skip
-
-    # -- validation -------------------------------------------------------------------------
-
-    def _validate(self) -> bool:
-        """Validate the current weights; False when interrupted (validation stays pending)."""
-        ctx, cache = self.ctx, self.val_cache
-        idx = list(range(ctx.rank, len(cache), ctx.world))
-        with self.out.progress(f"validate epoch {self.epoch}", len(cache), "frames") as bar:
-            res = predict_cache(
-                self.module, cache, self.val_builder, self.classes, self.device,
-                self.cfg.val.batch_size, self.opts.workers, idx, self.amp,
-                on_batch=lambda n: bar.advance(n * ctx.world),
-                should_stop=lambda: self.stop.requested is not None,
-            )  # fmt: skip
-        if ctx.any_flag(self.stop.requested is not None):
-            return False
-        tables = ctx.gather_objects(res.table)
-        record = None
-        if ctx.is_main:
-            result = M.evaluate_cache(self.loaded, cache, merge_tables(tables))
-            name = self.cfg.val.metric or result.headline[0]
-            value = float(result.value(name))
-            improved = self.best is None or value > self.best["value"]
-            if improved:
-                self.best = {"name": name, "value": value, "epoch": self.epoch}
-            record = {
-                "epoch": self.epoch,
-                "name": name,
-                "value": value,
-                "metric": result.metric,
-                "summary": result.summary,
-                "improved": improved,
-            }
-            self.last_val = {k: record[k] for k in ("epoch", "name", "value", "summary")}
-            fps = round(res.frames_per_s * ctx.world, 3)
-            self.log.write(
-                "val", global_step=self.global_step, best=self.best, frames_per_s=fps, **record
-            )
-            if not self.opts.json_mode:
-                mark = " (best)" if improved else ""
-                self.out.info(f"  val epoch {self.epoch}: {name} = {value:.4f}{mark}")
-        record = ctx.broadcast_object(record)
-        self.val_pending = False
-        if record["improved"]:
-            self._save(best=True)
-        return True
 
     def _finish(self, stopped: str, started: float, frames: int) -> TrainSummary:
         if self.log is not None:
