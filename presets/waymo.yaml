@@ -1,5 +1,5 @@
 # Waymo Open Dataset v2 (parquet components), five LiDARs and five cameras: the paper's
-# main benchmark and its numbers (DESIGN §7).
+# main benchmark and its numbers (docs/ARCHITECTURE.md, Presets).
 # Convert: aydiv convert --preset waymo --source-dir /data/waymo_v2 --workers 16
 description: Waymo Open Dataset v2 with the AYDIV paper's settings (VEH, PED, CYC)
 dataset:

@@ -1,4 +1,4 @@
-"""Errors a user can cause, each with the exit code of DESIGN §5.
+"""Errors a user can cause, each with its exit code (docs/ARCHITECTURE.md, Command line).
 
 The CLI prints `aydiv: error: <message>` for these and exits with `exit_code`; any other
 exception is a bug and keeps its traceback.

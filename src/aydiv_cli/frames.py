@@ -1,4 +1,4 @@
-"""In-memory frames: what source stages yield and what the frame cache stores (DESIGN §3-4).
+"""In-memory frames: what source stages yield and what the frame cache stores.
 
 Conventions: ego frame x forward / y left / z up (metres); boxes `(x, y, z, length, width,
 height, yaw)` with the geometric centre and yaw CCW from +x wrapped to [-pi, pi); cameras in

@@ -1,7 +1,7 @@
 """Box tables: the in-memory type every metric reads, and the Parquet files they live in.
 
 `BoxTable` holds the boxes of many frames as parallel numpy arrays (one row per box):
-`frame_id`, `label`, `params` (x, y, z, length, width, height, yaw: the DESIGN §3 box), and
+`frame_id`, `label`, `params` (x, y, z, length, width, height, yaw: the ego-frame box), and
 per role `score` (predictions) or `num_points` / `difficulty` / `category` and the KITTI
 label fields (ground truth). `frames` lists every frame the table covers, including frames
 without boxes, when that is known (a cache split knows it; a reference `gt.parquet` does not).

@@ -9,7 +9,7 @@
   (`geometry.box_corners` + `geometry.camera.project_points`, OpenCV distortion included);
   an edge is drawn when both of its corners are in front of the camera.
 
-Boxes are in the ego frame (DESIGN §3). Drawing loops only over classes and text labels.
+Boxes are in the ego frame. Drawing loops only over classes and text labels.
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ class FrameCache:
                 "run the same `aydiv convert` again to finish it"
             )
         self._files = ShardFiles()
-        locs = []  # (file index, row group, row within group)
+        locs: list[tuple[int, int, int]] = []  # (file index, row group, row within group)
         ids: list[str] = []
         for unit in self.manifest.units:
             rec = self.manifest.shards[unit]

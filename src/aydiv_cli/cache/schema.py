@@ -1,4 +1,4 @@
-"""Arrow schema of the frame cache (schema version 1, DESIGN §4) and Frame <-> Arrow conversion.
+"""Arrow schema of the frame cache (schema version 1) and Frame <-> Arrow conversion.
 
 One row per frame. `points` is a flat float32 list read as `reshape(-1, F)` with the feature
 names stored as JSON under the schema metadata key `aydiv.point_features`. Images are the
@@ -112,7 +112,10 @@ def frames_to_batch(frames: list[Frame], point_features) -> pa.RecordBatch:
     cameras = pa.ListArray.from_arrays(_offsets([len(f.cameras) for f in frames]), cam_struct)
 
     all_boxes = [f.boxes for f in frames]
-    cat = (lambda attr: np.concatenate([getattr(b, attr) for b in all_boxes])) if frames else None
+
+    def cat(attr: str) -> np.ndarray:  # called only when there are boxes
+        return np.concatenate([getattr(b, attr) for b in all_boxes])
+
     n_boxes = sum(len(b) for b in all_boxes)
     params = cat("params") if n_boxes else np.zeros((0, 7))
     box_struct = pa.StructArray.from_arrays(

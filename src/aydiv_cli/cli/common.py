@@ -1,4 +1,4 @@
-"""Shared command-line spellings (DESIGN §5) and the error policy of every subcommand."""
+"""Shared command-line spellings (docs/ARCHITECTURE.md) and every subcommand's error policy."""
 
 from __future__ import annotations
 

@@ -33,8 +33,8 @@ class DepthStage(Stage):
     def complete_batch(
         self, sparse: list[np.ndarray], images: list[np.ndarray] | None = None
     ) -> list[np.ndarray]:
-        images = images if images is not None else [None] * len(sparse)
-        return [self.complete(s, im) for s, im in zip(sparse, images, strict=True)]
+        per_image: list[np.ndarray | None] = [None] * len(sparse) if images is None else [*images]
+        return [self.complete(s, im) for s, im in zip(sparse, per_image, strict=True)]
 
     def identity(self) -> dict[str, Any]:
         return {

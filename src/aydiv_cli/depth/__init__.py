@@ -4,7 +4,8 @@ Modules (imported on demand, so that loading a preset does not import torch or O
 
 - `sparse`: `sparse_depth(points, camera)` (nearest point per pixel), `holdout_depth(...)`
 - `ip_basic`: the classical completion (`ip_basic`, `nearest_fill`); `network` / `train`: the
-  learned one; `stage`: the `depth` stage contract; `config`: the preset's `depth:` section
+  learned one; `weights`: its checkpoints; `config`: the preset's `depth:` section (the stage
+  contract is `aydiv_cli.contracts.depth`, the stages live in `stages/depth/`)
 - `cache`: the depth cache (`DepthCache.open / find / get / frame`); `build`: writes it
 - `maps`: what a data pipeline calls: `make_stage(loaded)`, `depth_for_frame(frame, cache, stage)`
 - `metrics` / `evaluate`: KITTI depth metrics; `viz`: pictures

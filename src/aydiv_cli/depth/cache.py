@@ -1,4 +1,4 @@
-"""The depth cache: completed depth per (frame_id, camera) beside the frame cache (DESIGN §4).
+"""The depth cache: completed depth per (frame_id, camera) beside the frame cache.
 
 Layout, one directory per depth method *and* configuration, inside the frame cache split:
 

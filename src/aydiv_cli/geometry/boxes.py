@@ -50,7 +50,7 @@ def points_to_box_frame(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tens
 
 
 def _inside(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """Paired test: point i inside box i (N,) (|local| <= size/2, DESIGN §4)."""
+    """Paired test: point i inside box i (N,) (|local| <= size/2)."""
     d = points[:, :3] - boxes[:, :3]
     c, s = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
     x = d[:, 0] * c + d[:, 1] * s
@@ -125,7 +125,7 @@ def points_in_boxes_index(
 
 
 def points_in_boxes(points: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """Membership mask (M, N): point n lies in box m (|local| <= size/2 per axis, DESIGN §4)."""
+    """Membership mask (M, N): point n lies in box m (|local| <= size/2 per axis)."""
     mask = torch.zeros(len(boxes), len(points), dtype=torch.bool, device=points.device)
     b, p = points_in_boxes_index(points, boxes)
     mask[b, p] = True

@@ -1,6 +1,6 @@
 """Pinhole cameras with OpenCV radial-tangential distortion, batched over cameras, in torch.
 
-Conventions (DESIGN §3): OpenCV camera frame (z forward, x right, y down); `K` 3x3 (fx, fy,
+Conventions (ARCHITECTURE.md): OpenCV camera frame (z forward, x right, y down); `K` 3x3 (fx, fy,
 cx, cy and skew `K[0, 1]` used; the last row is assumed `0 0 1`); `dist = (k1, k2, p1, p2,
 k3)` in OpenCV order (shorter vectors are zero-padded, None means none); `T_cam_from_ego`
 4x4. Pixel coordinates follow OpenCV: pixel (i, j) has its centre at u = i, v = j. Results

@@ -1,6 +1,6 @@
 """Rotated BEV and 3D IoU of upright boxes `(x, y, z, length, width, height, yaw)`, in torch.
 
-Conventions (DESIGN §3, METRICS §1 "3D IoU" and §4):
+Conventions (docs/ARCHITECTURE.md; METRICS §1 "3D IoU" and §4):
 
 - BEV intersection is the exact area of the intersection of the two rotated rectangles,
   computed by Sutherland-Hodgman clipping of box A against box B *in B's frame* (B becomes

@@ -5,7 +5,7 @@ For an anchor (xa, ya, za, la, wa, ha, ra) with diagonal d = sqrt(la^2 + wa^2):
     xt = (xg - xa) / d    yt = (yg - ya) / d    zt = (zg - za) / ha
     lt = log(lg / la)     wt = log(wg / wa)     ht = log(hg / ha)    rt = rg - ra
 
-Boxes use the geometric centre (DESIGN §3), so z needs no bottom/centre shift. The yaw
+Boxes use the geometric centre (ARCHITECTURE.md), so z needs no bottom/centre shift. The yaw
 residual is regressed through `sin_difference` (sin(a - b) = sin a cos b - cos a sin b on the
 yaw channel, OpenPCDet's `add_sin_difference`), which is blind to a flip by pi; the direction
 classifier (`num_bins` bins of yaw - dir_offset, OpenPCDet `get_direction_target`) restores it.

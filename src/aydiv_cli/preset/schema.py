@@ -1,4 +1,4 @@
-"""The preset: one validated document that says everything a run does (DESIGN §7).
+"""The preset: one validated document that says everything a run does (ARCHITECTURE.md).
 
 Each section is its own model; stage choices are `StageSpec`s marked with their kind.
 """
@@ -45,7 +45,7 @@ class Preset(BaseModel):
         description="depth completion for the image branch (aydiv depth / depth train / eval)",
     )
     eval: EvalConfig = Field(default_factory=EvalConfig)
-    model: ModelConfig | None = Field(None, description="the detector (DESIGN §8)")
+    model: ModelConfig | None = Field(None, description="the detector: its stages and parts")
     train: TrainConfig = Field(default_factory=TrainConfig, description="aydiv train")
     augment: AugmentConfig = Field(
         default_factory=AugmentConfig, description="training-time augmentation"

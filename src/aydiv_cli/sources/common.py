@@ -41,7 +41,7 @@ def map_labels(categories: np.ndarray, table: dict[str, str | None]) -> np.ndarr
 
 
 def count_points(points: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """Points inside each box (the cache's definition, DESIGN §4) as int32."""
+    """Points inside each box (the cache's definition) as int32."""
     if len(params) == 0:
         return np.zeros(0, np.int32)
     n = count_points_in_boxes(
