@@ -42,6 +42,7 @@ class LearnedDepth(DepthStage):
     name: ClassVar[str] = "learned"
     Config: ClassVar[type[LearnedConfig]] = LearnedConfig
     needs_image: ClassVar[bool] = True
+    needs_training: ClassVar[bool] = True
 
     def __init__(self, config: LearnedConfig | None = None):
         super().__init__(config)

@@ -315,7 +315,7 @@ def build_plan(
         uses_depth = image_needs(loaded.preset.model)[1]
         components = _components(loaded, uses_depth)
         method = loaded.preset.depth.method
-        needs_depth = uses_depth and method.name == "learned"
+        needs_depth = uses_depth and method.stage_class("depth").needs_training
         own_ckpt = getattr(method.config, "checkpoint", None) if needs_depth else None
         if own_ckpt is not None and not Path(own_ckpt).is_file():
             problems.append(f"row {row}: depth.method.config.checkpoint: {own_ckpt} does not exist")

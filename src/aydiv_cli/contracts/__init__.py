@@ -9,7 +9,7 @@
     cameras         CameraBatch: what flows between the detector's image parts
 
 A stage class states what it consumes and produces as class attributes (`needs_source_dir`,
-`needs_image`, `provides_features`, `uses_depth`, `adds_features`, `uses_image`,
+`needs_image`, `needs_training`, `provides_features`, `uses_depth`, `adds_features`, `uses_image`,
 `needs_cameras`), so core code reads a capability from the class, never from the stage's
 name and never by building it.
 """

@@ -24,6 +24,8 @@ class DepthStage(Stage):
     kind: ClassVar[str] = "depth"
     #: True when `complete` uses the camera image (then callers decode it)
     needs_image: ClassVar[bool] = False
+    #: runs a network that `aydiv depth train` trains first (its config names the checkpoint)
+    needs_training: ClassVar[bool] = False
     #: output version of the implementation (part of the depth cache key)
     version: ClassVar[int] = 1
 
