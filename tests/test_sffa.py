@@ -1,4 +1,4 @@
-"""SFFA fusion stage (model/sffa.py) and `fusion: none`."""
+"""SFFA fusion stage (stages/fusion/sffa.py) and `fusion: none`."""
 
 from __future__ import annotations
 

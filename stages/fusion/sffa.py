@@ -71,7 +71,7 @@ class RMSNorm(nn.Module):
 
 
 class SFFA(Fusion):
-    """See the module docstring. forward follows `interfaces.Fusion`."""
+    """See the module docstring. forward follows `aydiv_cli.contracts.fusion.Fusion`."""
 
     def __init__(self, cfg: SFFAConfig, voxel_channels: int, image_channels: int, stride: int):
         super().__init__()

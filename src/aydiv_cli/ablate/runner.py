@@ -14,7 +14,7 @@ Per run, from what its directory holds (so a rerun does only what is missing):
 Training runs in this process through `train.engine.train`, or, with `nproc_per_node`, as
 `torchrun --standalone --nproc_per_node N -m aydiv_cli train ...` (the child gets SIGTERM
 if this process dies, and writes a resumable checkpoint). Inference and evaluation are
-`infer.infer_run` and `metrics.score_file`, the same code as `aydiv infer` / `aydiv eval`,
+`infer.infer_run` and `evaluate.score_file`, the same code as `aydiv infer` / `aydiv eval`,
 and metrics.json is the document `aydiv eval --run` writes. Every row is scored with its
 final weights (`last.pt`), not the `best.pt` of training-time validation: that choice is
 made on the very split being scored, and every row gets the same schedule anyway.

@@ -9,5 +9,6 @@ what they share and the format maths, one module per dataset format:
 - `waymo_format`: v2 column names, enums, transforms, the camera frame -> OpenCV.
 - `waymo_range`: range image <-> points (the reader's maths and its inverse).
 - `parquet_stream`: bounded-memory reading of v2 component files by frame timestamp.
-- `writers`: synthetic scenes saved in each native layout (test and benchmark tooling).
+
+(`aydiv_cli.testing` writes synthetic scenes in each native layout, for tests and benchmarks.)
 """

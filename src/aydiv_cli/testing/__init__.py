@@ -1,7 +1,8 @@
-"""Save frames (normally synthetic: `aydiv_cli.synth.SynthWorld`) in each dataset's native
-layout, so the source stages can be round-tripped and benchmarked on files we may write.
+"""Testing tools: save frames (normally synthetic: `aydiv_cli.synth.SynthWorld`) in each
+dataset's native layout (KITTI, Argoverse 2, Waymo v2), so source stages, built-in or a
+plugin's, can be round-tripped and benchmarked on files we may write.
 
-These are test and benchmark tools, not a user command: each writer is the inverse of its
+Not a user command: each writer is the inverse of its
 reader's conventions and records the choices a real dataset would have made for it (which
 boxes are labelled, camera timestamps, the LiDAR layout). Category tables map the synthetic
 world's categories to each dataset's own.
