@@ -213,7 +213,8 @@ def convert_split(
         "unit_order": source_order,
     }
     fill = SplitFill(out_dir, init, [u.name for u in units])
-    todo = [u for u in units if u.name in set(fill.todo)]
+    pending = set(fill.todo)
+    todo = [u for u in units if u.name in pending]
     summary.units_already_complete = fill.units_already_complete
 
     def record(result: UnitResult) -> None:
