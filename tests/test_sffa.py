@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from aydiv_stages.fusion.sffa import SFFA, RMSNorm
 
@@ -163,10 +164,17 @@ def test_sum_normalisation_and_rmsnorm():
     assert out.shape == (0, 12) and vis.shape == (0,)
 
 
-def test_stage_tells_the_voxel_level():
-    assert registry.create("fusion", "sffa", {"voxel_level": 3}).voxel_level == 3
-    assert registry.create("fusion", "sffa").voxel_level == 4
-    assert registry.create("fusion", "none").voxel_level is None
+def test_the_fusion_level_comes_from_the_stage_config():
+    from aydiv_cli.errors import UsageError
+    from aydiv_cli.model.build import fusion_level
+    from aydiv_cli.preset import loader
+
+    assert registry.create("fusion", "sffa").config.voxel_level == 4
+    level = lambda *s: fusion_level(loader.load("synth-tiny", list(s)).preset.model)  # noqa: E731
+    assert level("model.fusion.config.voxel_level=3") == 3
+    assert level("model.fusion.name=none", "model.roi_fusion.name=vga") == 4  # no voxel_level
+    with pytest.raises(UsageError, match="voxel_level must be 1..4, got 5"):
+        level("model.fusion.config.voxel_level=5")
 
 
 def test_matches_a_direct_implementation_with_heads_and_neighbourhoods():
