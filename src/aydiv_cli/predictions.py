@@ -113,6 +113,21 @@ class BoxTable:
 # -- writing ---------------------------------------------------------------------------
 
 
+def merge_tables(tables: list[BoxTable]) -> BoxTable:
+    """Predictions of several processes into one table (frames in the given order)."""
+    frames = [f for t in tables for f in (t.frames or ())]
+    nonempty = [t for t in tables if len(t)]
+    if not nonempty:
+        return BoxTable.empty().with_frames(frames)
+    return BoxTable(
+        np.concatenate([t.frame_id for t in nonempty]),
+        np.concatenate([t.label for t in nonempty]),
+        np.concatenate([t.params for t in nonempty]),
+        score=np.concatenate([t.score for t in nonempty]),
+        frames=frames,
+    )
+
+
 def predictions_table(table: BoxTable, metadata: dict[str, Any] | None = None) -> pa.Table:
     """The Arrow table of the predictions file format (see module docstring)."""
     if table.score is None:

@@ -6,7 +6,8 @@ metric; the best value of `train.val.metric` (default: the headline) keeps best.
 from __future__ import annotations
 
 from aydiv_cli import evaluate as M
-from aydiv_cli.predict import merge_tables, predict_cache
+from aydiv_cli.predict import predict_cache
+from aydiv_cli.predictions import merge_tables
 
 
 class Validation:
