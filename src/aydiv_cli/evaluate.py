@@ -15,6 +15,7 @@ The metric and its config come from the preset's `eval` section. `predictions` i
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -113,13 +114,14 @@ def score_file(
     loaded: LoadedPreset | None,
     stage: MetricStage,
     pred: Path,
-    cache: FrameCache | None = None,
+    cache: FrameCache | Callable[[str], FrameCache] | None = None,
     gt: Path | None = None,
     split: str | None = None,
 ) -> Scored:
     """Score a predictions file: against `gt` (reference-format Parquet) or else the ground
-    truth of `cache`, the preset's cache split `split` (opened by the caller: evaluating never
-    converts data). The document is what `aydiv eval` writes to metrics.json:
+    truth of the preset's cache split `split`: `cache`, or `cache(split name)` once the
+    predictions are read (the caller opens it, e.g. with `convert.ensure_split`: evaluating
+    never converts data). The document is what `aydiv eval` writes to metrics.json:
     `result.to_json()` plus its `inputs`."""
     classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
     predictions, pred_meta = read_predictions(pred, classes)
@@ -130,6 +132,8 @@ def score_file(
         cache_split = resolve_split(loaded, split)
         if cache is None:
             raise ValueError("score_file needs the cache of the evaluated split or a gt file")
+        if callable(cache):
+            cache = cache(cache_split)
         result = evaluate_cache(loaded, cache, predictions, stage=stage, pred_source=str(pred))
         gt_source = str(cache.path)
     doc = result.to_json()

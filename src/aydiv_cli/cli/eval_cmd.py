@@ -176,10 +176,11 @@ def eval_(
     stage = (
         M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
     )
-    cache = None
-    if gt is None:  # the ground truth of the preset's cache split (synthetic: generated)
-        cache = ensure_split(loaded, cache_dir, M.resolve_split(loaded, split), out, preset)
-    result, doc, n_pred = M.score_file(loaded, stage, pred, cache, gt, split)
+
+    def open_cache(cache_split: str):  # the ground truth's cache split (synthetic: generated)
+        return ensure_split(loaded, cache_dir, cache_split, out, preset)
+
+    result, doc, n_pred = M.score_file(loaded, stage, pred, open_cache, gt, split)
     for key, _ in bounds:  # an unknown --fail-under key is a usage error, before any output
         result.value(key)
     gt_source = doc["inputs"]["ground_truth"]
