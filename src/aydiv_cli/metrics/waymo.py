@@ -258,10 +258,24 @@ def _match_family(
     tp = np.zeros((n_shards, n_cut + 1))
     ha = np.zeros((n_shards, n_cut + 1))
     tp1 = np.zeros((n_shards, n_cut + 1))
-    live = kmax[e_pd] >= 0
-    e_pd, e_gt, e_w, e_ha = e_pd[live], e_gt[live], e_w[live], e_ha[live]
+    sel, lo, hi = matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut)
+    if len(sel):
+        shard = gt_shard[e_gt[sel]]
+        _add_interval(tp, shard, lo, hi, np.ones(len(lo)))
+        _add_interval(ha, shard, lo, hi, e_ha[sel])
+        _add_interval(tp1, shard, lo, hi, gt_l1[e_gt[sel]].astype(np.float64))
+    tp, ha, tp1 = (np.cumsum(x, axis=1)[:, :n_cut] for x in (tp, ha, tp1))
+    return tp, ha, tp1
+
+
+def matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut):
+    """The matching at every cutoff: edge indices `sel` (into `e_*`) and, per matched
+    edge, the cutoff indices `lo..hi` over which the Hungarian matching holds it."""
+    none = np.zeros(0, np.int64)
+    live_idx = np.flatnonzero(kmax[e_pd] >= 0)
+    e_pd, e_gt, e_w = e_pd[live_idx], e_gt[live_idx], e_w[live_idx]
     if len(e_pd) == 0:
-        return tp[:, :n_cut], ha[:, :n_cut], tp1[:, :n_cut]
+        return none, none, none
     # Connected components of the bipartite graph (pred nodes, then GT nodes).
     graph = coo_matrix((np.ones(len(e_pd)), (e_pd, n_pd + e_gt)), shape=(n_pd + n_gt, n_pd + n_gt))
     _, comp_of = connected_components(graph, directed=False)
@@ -272,12 +286,12 @@ def _match_family(
     n_comp = comp_of.max() + 1
     np_c = np.bincount(comp_of[pd_nodes], minlength=n_comp)
     ng_c = np.bincount(comp_of[n_pd + gt_nodes], minlength=n_comp)
-    shard = gt_shard[e_gt]
+    sel_all, lo_all, hi_all = [none], [none], [none]
 
     def contribute(sel, lo, hi):
-        _add_interval(tp, shard[sel], lo, hi, np.ones(len(lo)))
-        _add_interval(ha, shard[sel], lo, hi, e_ha[sel])
-        _add_interval(tp1, shard[sel], lo, hi, gt_l1[e_gt[sel]].astype(np.float64))
+        sel_all.append(sel)
+        lo_all.append(np.asarray(lo, np.int64))
+        hi_all.append(np.asarray(hi, np.int64))
 
     # One GT: at each cutoff the best present prediction (weight, then file order) wins.
     # Sorting by (component, -weight, pred) makes prediction q the match for the cutoffs
@@ -306,16 +320,11 @@ def _match_family(
     if len(general):
         o = general[np.argsort(comp[general], kind="stable")]
         bounds = np.flatnonzero(np.r_[True, comp[o][1:] != comp[o][:-1], True])
-        sel_all, lo_all, hi_all = [], [], []
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-            edges = o[a:b]
-            sel, lo, hi = _solve_component(edges, e_pd, e_gt, e_w, kmax)
-            sel_all.append(sel)
-            lo_all.append(lo)
-            hi_all.append(hi)
-        contribute(np.concatenate(sel_all), np.concatenate(lo_all), np.concatenate(hi_all))
-    tp, ha, tp1 = (np.cumsum(x, axis=1)[:, :n_cut] for x in (tp, ha, tp1))
-    return tp, ha, tp1
+            contribute(*_solve_component(o[a:b], e_pd, e_gt, e_w, kmax))
+    sel, lo, hi = (np.concatenate(x) for x in (sel_all, lo_all, hi_all))
+    keep = hi >= lo
+    return live_idx[sel[keep]], lo[keep], hi[keep]
 
 
 def _solve_component(edges, e_pd, e_gt, e_w, kmax):
@@ -348,10 +357,32 @@ def _solve_component(edges, e_pd, e_gt, e_w, kmax):
     return np.concatenate(sel), np.concatenate(lo), np.concatenate(hi)
 
 
-def evaluate_waymo(gt: BoxTable, pred: BoxTable, settings: WaymoSettings) -> WaymoOutput:
+@dataclass
+class Prepared:
+    """The evaluator's inputs after GT preprocessing, with the above-threshold edges."""
+
+    gt: BoxTable  # kept GT (num_points > 0 when dropping, a Waymo type)
+    g_type: np.ndarray  # (G,) type index
+    diff: np.ndarray  # (G,) difficulty after the unset rule (1 or 2)
+    pred: BoxTable  # predictions of a Waymo type
+    p_type: np.ndarray  # (P,) type index
+    f_gt: np.ndarray  # (G,) frame code
+    f_pd: np.ndarray  # (P,) frame code
+    kmax: np.ndarray  # (P,) last cutoff index at which each prediction is present
+    thr32: np.ndarray  # (4,) IoU threshold per type, float32
+    e_pd: np.ndarray  # above-threshold edges: prediction index
+    e_gt: np.ndarray  # GT index
+    e_w: np.ndarray  # matching weight round(IoU * 1e6)
+    e_ha: np.ndarray  # heading accuracy of the pair
+    n_cut: int
+    n_frames: int
+    n_gt_input: int
+    n_pred_input: int
+
+
+def prepare(gt: BoxTable, pred: BoxTable, settings: WaymoSettings) -> Prepared:
+    """GT preprocessing of the command-line tool, presence per cutoff and the edges."""
     cut32 = np.asarray(settings.score_cutoffs, np.float32)
-    n_cut = len(cut32)
-    # GT preprocessing of the command-line tool.
     g_type = _type_index(gt.label, settings.type_of_label)
     num_points = gt.num_points if gt.num_points is not None else np.ones(len(gt), np.int64)
     keep = g_type >= 0
@@ -367,12 +398,24 @@ def evaluate_waymo(gt: BoxTable, pred: BoxTable, settings: WaymoSettings) -> Way
     pred = pred.select(p_type >= 0)
     p_type = p_type[p_type >= 0]
     f_gt, f_pd, n_frames = _frame_codes(gt, pred)
-
-    s32 = pred.score.astype(np.float32)
-    kmax = np.searchsorted(cut32, s32, side="right") - 1  # present at cutoffs 0..kmax
+    kmax = presence(pred.score, cut32)
     thr32 = np.array([settings.iou_thresholds[t] for t in TYPES], np.float32)
+    e_pd, e_gt, e_w, e_ha = edges(pred.params, p_type, f_pd, gt.params, g_type, f_gt, thr32)
+    return Prepared(
+        gt, g_type, diff, pred, p_type, f_gt, f_pd, kmax, thr32, e_pd, e_gt, e_w, e_ha,
+        len(cut32), n_frames, n_gt_input, n_pred,
+    )  # fmt: skip
 
-    # Candidate pairs (same frame and type), IoU once, above-threshold edges.
+
+def presence(score: np.ndarray, cut32: np.ndarray) -> np.ndarray:
+    """Per prediction the last cutoff index at which it is present (-1: never)."""
+    return np.searchsorted(cut32, score.astype(np.float32), side="right") - 1
+
+
+def edges(pd_params, p_type, f_pd, gt_params, g_type, f_gt, thr32):
+    """Same-frame, same-type (pred, GT) pairs with IoU >= the type's threshold: indices,
+    integer matching weights and heading accuracies. IoU is computed once per pair."""
+
     def xyr(p):
         return np.c_[p[:, :2], np.hypot(p[:, 3], p[:, 4]) / 2]
 
@@ -380,67 +423,81 @@ def evaluate_waymo(gt: BoxTable, pred: BoxTable, settings: WaymoSettings) -> Way
         return np.c_[p[:, 2], p[:, 5] / 2]
 
     cp, cg = _candidate_pairs(
-        f_gt * 4 + g_type,
-        f_pd * 4 + p_type,
-        xyr(gt.params),
-        xyr(pred.params),
-        zr(gt.params),
-        zr(pred.params),
-    )
-    iou32 = _iou(pred.params[cp], gt.params[cg]).astype(np.float32)
+        f_gt * 4 + g_type, f_pd * 4 + p_type, xyr(gt_params), xyr(pd_params), zr(gt_params),
+        zr(pd_params),
+    )  # fmt: skip
+    iou32 = _iou(pd_params[cp], gt_params[cg]).astype(np.float32)
     ok = iou32 >= thr32[p_type[cp]]
     e_pd, e_gt, iou32 = cp[ok], cg[ok], iou32[ok]
     e_w = np.floor((iou32 * np.float32(MAX_IOU)).astype(np.float64) + 0.5).astype(np.int64)
-    e_ha = heading_accuracy(pred.params[e_pd, 6], gt.params[e_gt, 6])
+    e_ha = heading_accuracy(pd_params[e_pd, 6], gt_params[e_gt, 6])
+    return e_pd, e_gt, e_w, e_ha
 
-    g_band, p_band = _band(gt.params), _band(pred.params)
-    gt_l1 = diff <= 1
+
+def family_counts(family, n_cut, e_pd, e_gt, e_w, e_ha, kmax, g_type, p_type, gt_l1, bands):
+    """Counts of one breakdown family ("OBJECT_TYPE" or "RANGE", which needs `bands` =
+    (GT bands, prediction bands)) at both levels: names, TP, FP, FN, sum_ha rows."""
+    if family == "OBJECT_TYPE":
+        n_shards, gs, ps, emask = 4, g_type, p_type, np.ones(len(e_pd), bool)
+    else:
+        g_band, p_band = bands
+        n_shards, gs, ps = 12, g_type * 3 + g_band, p_type * 3 + p_band
+        emask = g_band[e_gt] == p_band[e_pd]
+    tp, ha, tp1 = _match_family(
+        e_pd[emask], e_gt[emask], e_w[emask], e_ha[emask], kmax, gs, gt_l1, len(kmax),
+        len(g_type), n_shards, n_cut,
+    )  # fmt: skip
+    # Predictions present per shard and cutoff; GT per shard and level.
+    present = np.zeros((n_shards, n_cut + 1))
+    live = kmax >= 0
+    np.add.at(present, (ps[live], kmax[live]), 1)
+    present = np.cumsum(present[:, ::-1], axis=1)[:, ::-1][:, :n_cut]
+    n_all = np.bincount(gs, minlength=n_shards)[:, None]
+    n_l1 = np.bincount(gs[gt_l1], minlength=n_shards)[:, None]
     names, tps, fps, fns, has = [], [], [], [], []
-    for family, n_shards in (("OBJECT_TYPE", 4), ("RANGE", 12)):
-        if family == "OBJECT_TYPE":
-            gs, ps, emask = g_type, p_type, np.ones(len(e_pd), bool)
-        else:
-            gs, ps = g_type * 3 + g_band, p_type * 3 + p_band
-            emask = g_band[e_gt] == p_band[e_pd]
-        tp, ha, tp1 = _match_family(
-            e_pd[emask],
-            e_gt[emask],
-            e_w[emask],
-            e_ha[emask],
-            kmax,
-            gs,
+    for s in range(n_shards):
+        t, b = (s, None) if family == "OBJECT_TYPE" else divmod(s, 3)
+        for level in LEVELS:
+            names.append(breakdown_name(family, t, b, level))
+            tps.append(tp[s])
+            fps.append(present[s] - tp[s])
+            has.append(ha[s])
+            fns.append((n_l1[s] - tp1[s]) if level == 1 else (n_all[s] - tp[s]))
+    return names, tps, fps, fns, has
+
+
+def evaluate_waymo(gt: BoxTable, pred: BoxTable, settings: WaymoSettings) -> WaymoOutput:
+    prep = prepare(gt, pred, settings)
+    bands = (_band(prep.gt.params), _band(prep.pred.params))
+    gt_l1 = prep.diff <= 1
+    rows = [
+        family_counts(
+            family,
+            prep.n_cut,
+            prep.e_pd,
+            prep.e_gt,
+            prep.e_w,
+            prep.e_ha,
+            prep.kmax,
+            prep.g_type,
+            prep.p_type,
             gt_l1,
-            len(pred),
-            len(gt),
-            n_shards,
-            n_cut,
-        )
-        # Predictions present per shard and cutoff; GT per shard and level.
-        present = np.zeros((n_shards, n_cut + 1))
-        live = kmax >= 0
-        np.add.at(present, (ps[live], kmax[live]), 1)
-        present = np.cumsum(present[:, ::-1], axis=1)[:, ::-1][:, :n_cut]
-        n_all = np.bincount(gs, minlength=n_shards)[:, None]
-        n_l1 = np.bincount(gs[gt_l1], minlength=n_shards)[:, None]
-        for s in range(n_shards):
-            t, b = (s, None) if family == "OBJECT_TYPE" else divmod(s, 3)
-            for level in LEVELS:
-                names.append(breakdown_name(family, t, b, level))
-                tps.append(tp[s])
-                fps.append(present[s] - tp[s])
-                has.append(ha[s])
-                fns.append((n_l1[s] - tp1[s]) if level == 1 else (n_all[s] - tp[s]))
+            bands,
+        )  # fmt: skip
+        for family in ("OBJECT_TYPE", "RANGE")
+    ]
+    names, tps, fps, fns, has = (sum((list(r[i]) for r in rows), []) for i in range(5))
     counts = Counts(names, np.array(tps), np.array(fps), np.array(fns), np.array(has))
     metrics, per_cutoff = _metrics(counts, settings.recall_delta)
     return WaymoOutput(
         metrics=metrics,
         per_cutoff=per_cutoff,
-        score_cutoffs=cut32,
-        num_gt=n_gt_input,
-        num_gt_after_preprocessing=len(gt),
-        num_gt_level_2=int((diff == 2).sum()),
-        num_pred=n_pred,
-        num_frames=n_frames,
+        score_cutoffs=np.asarray(settings.score_cutoffs, np.float32),
+        num_gt=prep.n_gt_input,
+        num_gt_after_preprocessing=len(prep.gt),
+        num_gt_level_2=int((prep.diff == 2).sum()),
+        num_pred=prep.n_pred_input,
+        num_frames=prep.n_frames,
     )
 
 
