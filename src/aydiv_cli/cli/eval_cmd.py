@@ -28,12 +28,14 @@ from aydiv_cli.config import loader
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
 from aydiv_cli.metrics.base import MetricStage
+from aydiv_cli.metrics.breakdown import breakdown_of
+from aydiv_cli.metrics.breakdown_report import count_table, delta_table, write_charts
 from aydiv_cli.metrics.plots import write_plots
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
     "Example: aydiv eval --pred preds.parquet --preset synth-tiny --plots viz "
-    "--fail-under mAPH_L2=0.5 --json"
+    "--fail-under mAPH_L2=0.5 --json; aydiv eval --run runs/NAME --breakdown --plots viz"
 )
 
 
@@ -123,8 +125,20 @@ def eval_(
     json_mode: JsonOpt = False,
     plots: Annotated[
         Path | None,
-        typer.Option("--plots", metavar="DIR", help="write a PR-curve PNG per class here"),
+        typer.Option(
+            "--plots",
+            metavar="DIR",
+            help="write a PR-curve PNG per class here (with --breakdown also its bar charts)",
+        ),
     ] = None,
+    breakdown: Annotated[
+        bool,
+        typer.Option(
+            "--breakdown",
+            help="waymo: TIDE-style error breakdown (oracle AP/APH gains per error type, "
+            "error counts, misses by range and LiDAR points)",
+        ),
+    ] = False,
     fail_under: Annotated[
         list[str] | None,
         typer.Option(
@@ -178,7 +192,15 @@ def eval_(
     stage = (
         M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
     )
-    result, doc, n_pred = M.score_file(loaded, stage, pred, cache_dir, out, gt, split, preset)
+    if breakdown and stage.name != "waymo":
+        raise UsageError(f"--breakdown: only the waymo metric has a breakdown (not {stage.name})")
+    inputs = M.load_inputs(loaded, stage, pred, cache_dir, out, gt, split, preset)
+    result, doc, n_pred = M.score_file(
+        loaded, stage, pred, cache_dir, out, gt, split, preset, inputs=inputs
+    )
+    errors = breakdown_of(stage, inputs) if breakdown else None
+    if errors is not None:
+        doc["breakdown"] = errors.to_json()
     for key, _ in bounds:  # an unknown --fail-under key is a usage error, before any output
         result.value(key)
     gt_source = doc["inputs"]["ground_truth"]
@@ -188,10 +210,16 @@ def eval_(
     for table in stage.tables(result):
         out.show(table)
     name, value = result.headline
+    if errors is not None:
+        out.info("\n".join(delta_table(errors) + [""] + count_table(errors)))
     out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions, {gt_source})")
     if plots is not None:
         written = write_plots(result.curves, plots)
         out.info(f"wrote {len(written)} PR curves to {plots}")
+        if errors is not None:
+            title = run.name if run is not None else pred.name
+            charts = write_charts(errors, plots, title)
+            out.info(f"wrote {len(charts)} breakdown charts to {plots}")
     for path in (metrics_path, out_file):
         if path is not None:
             out.info(f"wrote {path}")

@@ -29,6 +29,7 @@ from aydiv_cli.predictions import BoxTable
 __all__ = [
     "Curve",
     "FrameCameras",
+    "Inputs",
     "MetricResult",
     "MetricStage",
     "cameras_from_cache",
@@ -36,6 +37,7 @@ __all__ = [
     "evaluate",
     "evaluate_cache",
     "gt_from_cache",
+    "load_inputs",
     "metric_stage",
     "resolve_split",
     "score_file",
@@ -110,6 +112,40 @@ class Scored(NamedTuple):
     predictions: int  # boxes scored
 
 
+class Inputs(NamedTuple):
+    """What `score_file` reads: the predictions and their ground truth."""
+
+    predictions: BoxTable
+    predictions_metadata: dict[str, str]
+    gt: BoxTable
+    cache: FrameCache | None  # the cache split the ground truth comes from, if any
+    gt_source: str
+
+
+def load_inputs(
+    loaded: LoadedPreset | None,
+    stage: MetricStage,
+    pred: Path,
+    cache_dir: Path | None = None,
+    out: Output | None = None,
+    gt: Path | None = None,
+    split: str | None = None,
+    preset_ref: str | None = None,
+) -> Inputs:
+    """Read a predictions file and its ground truth: `gt` (reference-format Parquet) or else
+    the ground truth of the preset's cache split (generated first for synthetic sources)."""
+    from aydiv_cli.convert import ensure_split
+    from aydiv_cli.predictions import read_predictions, read_reference_gt
+
+    classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
+    predictions, pred_meta = read_predictions(pred, classes)
+    if gt is not None:
+        return Inputs(predictions, pred_meta, read_reference_gt(gt), None, str(gt))
+    cache_split = resolve_split(loaded, split)
+    cache = ensure_split(loaded, cache_dir, cache_split, out or Output(True), preset_ref)
+    return Inputs(predictions, pred_meta, gt_from_cache(cache), cache, str(cache.path))
+
+
 def score_file(
     loaded: LoadedPreset | None,
     stage: MetricStage,
@@ -119,31 +155,28 @@ def score_file(
     gt: Path | None = None,
     split: str | None = None,
     preset_ref: str | None = None,
+    inputs: Inputs | None = None,
 ) -> Scored:
     """Score a predictions file: against `gt` (reference-format Parquet) or else the ground
-    truth of the preset's cache split (generated first for synthetic sources). The document
-    is what `aydiv eval` writes to metrics.json: `result.to_json()` plus its `inputs`."""
-    from aydiv_cli.convert import ensure_split
-    from aydiv_cli.predictions import read_predictions, read_reference_gt
-
-    classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
-    predictions, pred_meta = read_predictions(pred, classes)
-    if gt is not None:
-        result = evaluate(loaded, read_reference_gt(gt), predictions, stage=stage)
-        gt_source, cache_split = str(gt), None
+    truth of the preset's cache split (generated first for synthetic sources); `inputs`:
+    what `load_inputs` read for these arguments. The document is what `aydiv eval` writes to
+    metrics.json: `result.to_json()` plus its `inputs`."""
+    if inputs is None:
+        inputs = load_inputs(loaded, stage, pred, cache_dir, out, gt, split, preset_ref)
+    predictions, cache = inputs.predictions, inputs.cache
+    if cache is None:
+        result = evaluate(loaded, inputs.gt, predictions, stage=stage)
     else:
-        cache_split = resolve_split(loaded, split)
-        cache = ensure_split(loaded, cache_dir, cache_split, out or Output(True), preset_ref)
-        result = evaluate_cache(loaded, cache, predictions, stage=stage, pred_source=str(pred))
-        gt_source = str(cache.path)
+        check_frames(inputs.gt, predictions, f"the cache {cache.path}", str(pred))
+        result = stage.evaluate(inputs.gt, predictions, _cameras_for(stage, cache, predictions))
     doc = result.to_json()
     doc["inputs"] = {
         "predictions": str(pred),
-        "predictions_metadata": pred_meta,
-        "ground_truth": gt_source,
+        "predictions_metadata": inputs.predictions_metadata,
+        "ground_truth": inputs.gt_source,
         "preset": loaded.preset.name if loaded else None,
         "preset_hash": loaded.hash if loaded else None,
-        "split": cache_split,
+        "split": None if cache is None else resolve_split(loaded, split),
         "metric_config": stage.config.model_dump(mode="json"),
     }
     return Scored(result, doc, len(predictions))

@@ -98,9 +98,11 @@ def render_bars(
     values: np.ndarray,
     errors: np.ndarray | None = None,
     y_label: str = "",
+    value_format: str | None = None,
 ) -> np.ndarray:
     """A grouped bar chart: one group per `groups` entry, one bar per series, (G, S) values
-    (NaN: no bar), optional symmetric error bars; y from 0 to a round number above the top."""
+    (NaN: no bar), optional symmetric error bars; y from 0 to a round number above the top.
+    `value_format` (e.g. "{:.1f}"): each bar's value written above it."""
     values = np.asarray(values, np.float64).reshape(len(groups), len(series))
     errors = None if errors is None else np.asarray(errors, np.float64).reshape(values.shape)
     gap = 26
@@ -135,6 +137,11 @@ def render_bars(
             colour = COLOURS[s % len(COLOURS)]
             x = x0 + s * bar_w
             cv2.rectangle(img, (x, y_of(v)), (x + bar_w - 3, h - BOTTOM), colour, -1)
+            if value_format is not None:
+                text = value_format.format(v)
+                (tw, _), _ = cv2.getTextSize(text, FONT, 0.33, 1)
+                xt = x + (bar_w - 3) // 2 - tw // 2
+                cv2.putText(img, text, (xt, y_of(v) - 4), FONT, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
             if errors is not None and np.isfinite(errors[g, s]) and errors[g, s] > 0:
                 xc, lo, hi = x + (bar_w - 3) // 2, y_of(v - errors[g, s]), y_of(v + errors[g, s])
                 cv2.line(img, (xc, lo), (xc, hi), (0, 0, 0), 1)
