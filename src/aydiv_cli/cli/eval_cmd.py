@@ -19,6 +19,7 @@ from typing import Annotated, Any
 
 import typer
 from pydantic import ValidationError
+from rich.text import Text
 
 from aydiv_cli import metrics as M
 from aydiv_cli import registry
@@ -211,7 +212,7 @@ def eval_(
         out.show(table)
     name, value = result.headline
     if errors is not None:
-        out.info("\n".join(delta_table(errors) + [""] + count_table(errors)))
+        out.show(Text("\n".join(delta_table(errors) + [""] + count_table(errors))))
     out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions, {gt_source})")
     if plots is not None:
         written = write_plots(result.curves, plots)

@@ -15,6 +15,10 @@ from aydiv_cli.metrics.waymo import RANGE_BANDS
 WIDTH = 80
 NAME_W = 16
 CHILDREN = {"flip", "heading_other", "bkg_lookalike", "bkg_empty"}  # indented under a parent
+# TPs with their heading errors, then the FP errors (bkg with its two kinds)
+COUNT_ROWS = ("tp", "flip", "heading_other", "loc", "cls", "dupe", "both", "bkg") + tuple(
+    e for e in ERRORS if e.startswith("bkg_")
+)
 
 
 def _key(t: str, level: int) -> str:
@@ -57,8 +61,7 @@ def count_table(bd: Breakdown, level: int = 2) -> list[str]:
     def row(name, values):
         lines.append(f"{name:<{NAME_W}}" + "".join(f"{v:>12d}" for v in values))
 
-    row("tp", [bd.counts[t]["tp"] for t in types])
-    for e in ERRORS:
+    for e in COUNT_ROWS:
         row(("  " if e in CHILDREN else "") + e, [bd.counts[t][e] for t in types])
     row("missed", [bd.counts[t][f"missed_{lv}"] for t in types])
     for i, band in enumerate(RANGE_BANDS):

@@ -102,7 +102,7 @@ def render_bars(
 ) -> np.ndarray:
     """A grouped bar chart: one group per `groups` entry, one bar per series, (G, S) values
     (NaN: no bar), optional symmetric error bars; y from 0 to a round number above the top.
-    `value_format` (e.g. "{:.1f}"): each bar's value written above it."""
+    `value_format` (e.g. "{:.1f}"): each visible bar's value written above it."""
     values = np.asarray(values, np.float64).reshape(len(groups), len(series))
     errors = None if errors is None else np.asarray(errors, np.float64).reshape(values.shape)
     gap = 26
@@ -130,6 +130,7 @@ def render_bars(
         cv2.putText(img, y_label, (5, TOP + 10), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     for g, name in enumerate(groups):
         x0 = LEFT + gap + g * group_w + (group_w - gap - bar_w * len(series)) // 2
+        last = (-1, 0)  # right end and baseline of the group's last value label
         for s in range(len(series)):
             v = values[g, s]
             if not np.isfinite(v):
@@ -137,11 +138,14 @@ def render_bars(
             colour = COLOURS[s % len(COLOURS)]
             x = x0 + s * bar_w
             cv2.rectangle(img, (x, y_of(v)), (x + bar_w - 3, h - BOTTOM), colour, -1)
-            if value_format is not None:
+            if value_format is not None and y_of(v) < h - BOTTOM:
                 text = value_format.format(v)
                 (tw, _), _ = cv2.getTextSize(text, FONT, 0.33, 1)
-                xt = x + (bar_w - 3) // 2 - tw // 2
-                cv2.putText(img, text, (xt, y_of(v) - 4), FONT, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+                xt, yt = x + (bar_w - 3) // 2 - tw // 2, y_of(v) - 4
+                if s and xt < last[0] and abs(yt - last[1]) < 12:  # would overlap: go above
+                    yt = min(yt, last[1]) - 12
+                cv2.putText(img, text, (xt, yt), FONT, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+                last = (xt + tw + 2, yt)
             if errors is not None and np.isfinite(errors[g, s]) and errors[g, s] > 0:
                 xc, lo, hi = x + (bar_w - 3) // 2, y_of(v - errors[g, s]), y_of(v + errors[g, s])
                 cv2.line(img, (xc, lo), (xc, hi), (0, 0, 0), 1)
