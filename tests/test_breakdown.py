@@ -190,6 +190,10 @@ def test_mixed_case_baseline_is_the_plain_metric_and_tables_fit():
     )
     for o in ("all_fp_removed", "all_fn_fixed", "missed", "loc", "dupe"):
         assert bd.deltas[o][VEH.format(2)]["AP"] > 0, o
+    full = waymo_breakdown(gt, pred, WaymoSettings(), incremental=False)
+    for o in ORACLES:  # rematching only the touched components: the same matching
+        for key, v in bd.deltas[o].items():  # (sum_ha summed in another order: 1e-15)
+            assert full.deltas[o][key] == pytest.approx(v, abs=1e-12), (o, key)
     lines = delta_table(bd) + count_table(bd)
     assert max(map(len, lines)) <= 80
     assert lines[3].split()[0] == "baseline"

@@ -105,7 +105,10 @@ class Breakdown:
 
 
 def _pairs_any_type(a_frame, a_params, b_frame, b_params):
-    """(a, b) index pairs of the same frame whose boxes may overlap, with their 3D IoU."""
+    """(a, b) index pairs of the same frame whose boxes may overlap, with their 3D IoU.
+
+    Boxes are keyed by frame and a strip of x as wide as the largest reach (sum of two
+    circumradii), so a pair that can touch lies in the same or a neighbouring strip."""
 
     def xyr(p):
         return np.c_[p[:, :2], np.hypot(p[:, 3], p[:, 4]) / 2]
@@ -113,9 +116,25 @@ def _pairs_any_type(a_frame, a_params, b_frame, b_params):
     def zr(p):
         return np.c_[p[:, 2], p[:, 5] / 2]
 
-    ia, ib = W._candidate_pairs(
-        b_frame, a_frame, xyr(b_params), xyr(a_params), zr(b_params), zr(a_params)
+    xa, xb = xyr(a_params), xyr(b_params)
+    if len(xa) == 0 or len(xb) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    reach = 1.01 * (xa[:, 2].max() + xb[:, 2].max()) + 1e-6
+    x0 = min(xa[:, 0].min(), xb[:, 0].min())
+    sa, sb = (
+        ((xa[:, 0] - x0) // reach).astype(np.int64),
+        ((xb[:, 0] - x0) // reach).astype(np.int64),
     )
+    strips = int(max(sa.max(), sb.max())) + 3
+    ia, ib = [], []
+    for d in (-1, 0, 1):
+        i, j = W._candidate_pairs(
+            b_frame * strips + sb + 1, a_frame * strips + sa + 1 + d, xb, xa, zr(b_params),
+            zr(a_params),
+        )  # fmt: skip
+        ia.append(i)
+        ib.append(j)
+    ia, ib = np.concatenate(ia), np.concatenate(ib)
     return ia, ib, W._iou(a_params[ia], b_params[ib])
 
 
@@ -166,13 +185,16 @@ class _Reference:
     heading_err: np.ndarray  # (P,) heading error of TPs, NaN for others
     missed: np.ndarray  # (G,) GT missed
     held: np.ndarray  # (G,) GT held by a TP
+    matched: tuple  # the metric's `matched_intervals` of all edges
+    comp: np.ndarray  # (P + G,) component of each prediction, then GT, in the edge graph
 
 
 def _classify(prep: W.Prepared, unscored: BoxTable, unscored_names) -> _Reference:
     n_pd, n_gt = len(prep.pred), len(prep.gt)
-    sel, lo, _ = W.matched_intervals(
-        prep.e_pd, prep.e_gt, prep.e_w, prep.kmax, n_pd, n_gt, prep.n_cut
-    )
+    matched = W.matched_intervals(prep.e_pd, prep.e_gt, prep.e_w, prep.kmax, n_pd, n_gt, prep.n_cut)
+    live = prep.kmax[prep.e_pd] >= 0
+    comp = W.components(prep.e_pd[live], prep.e_gt[live], n_pd, n_gt)
+    sel, lo, _ = matched
     ref = sel[lo == 0]
     tp_gt = np.full(n_pd, -1, np.int64)
     tp_gt[prep.e_pd[ref]] = prep.e_gt[ref]
@@ -231,7 +253,10 @@ def _classify(prep: W.Prepared, unscored: BoxTable, unscored_names) -> _Referenc
     flip = heading_err >= math.pi - FLIP_TOLERANCE  # NaN compares False
     covered = np.zeros(n_gt, bool)
     covered[tgt[tgt >= 0]] = True
-    return _Reference(tp_gt, fp_error, tgt, lookalike, flip, heading_err, ~held & ~covered, held)
+    missed = ~held & ~covered
+    return _Reference(
+        tp_gt, fp_error, tgt, lookalike, flip, heading_err, missed, held, matched, comp
+    )
 
 
 # -- oracles ------------------------------------------------------------------------------
@@ -249,33 +274,42 @@ class _Fix:
     heading_of: np.ndarray | None = None  # prediction indices scored with their GT's heading
 
 
-def _scores(prep: W.Prepared, settings, fix: _Fix, ref: _Reference, gt_l1) -> dict:
-    """OBJECT_TYPE AP / APH after applying `fix`, with the metric's matching and AP."""
+def _scores(prep: W.Prepared, settings, fix: _Fix, ref: _Reference, gt_l1, incremental=True):
+    """OBJECT_TYPE AP / APH after applying `fix`, with the metric's edges, matching and AP.
+
+    Only the connected components (of the reference edge graph) that hold a prediction the
+    fix removes, moves or relabels, or a GT that a moved or added box reaches, are matched
+    again; the others keep the reference matching (the matching is per component)."""
+    n_pd, n_gt = len(prep.pred), len(prep.gt)
     kmax, p_type = prep.kmax.copy(), prep.p_type.copy()
-    e_pd, e_gt, e_w, e_ha = prep.e_pd, prep.e_gt, prep.e_w, prep.e_ha
+    keep = np.ones(len(prep.e_pd), bool)
+    none = np.zeros(0, np.int64)
+    touched, new = [none], []  # predictions whose presence or edges change; their new edges
     if fix.remove is not None:
         kmax[fix.remove] = -1
-    parts = [(e_pd, e_gt, e_w, e_ha)]
+        touched.append(fix.remove)
     if fix.change is not None and len(fix.change):
-        drop = np.zeros(len(kmax), bool)
+        drop = np.zeros(n_pd, bool)
         drop[fix.change] = True
-        keep = ~drop[e_pd]
-        parts = [(e_pd[keep], e_gt[keep], e_w[keep], e_ha[keep])]
+        keep = ~drop[prep.e_pd]
         p_type[fix.change] = fix.p_type
         a, g, w, h = W.edges(
             fix.params, fix.p_type, prep.f_pd[fix.change], prep.gt.params, prep.g_type,
             prep.f_gt, prep.thr32,
         )  # fmt: skip
-        parts.append((fix.change[a], g, w, h))
+        new.append((fix.change[a], g, w, h))
+        touched.append(fix.change)
     if fix.add_gt is not None and len(fix.add_gt):
         add = fix.add_gt
         a, g, w, h = W.edges(
             prep.gt.params[add], prep.g_type[add], prep.f_gt[add], prep.gt.params, prep.g_type,
             prep.f_gt, prep.thr32,
         )  # fmt: skip
-        parts.append((len(kmax) + a, g, w, h))
+        new.append((n_pd + a, g, w, h))
         kmax = np.r_[kmax, np.full(len(add), prep.n_cut - 1)]
         p_type = np.r_[p_type, prep.g_type[add]]
+    base = np.flatnonzero(keep)
+    parts = [(prep.e_pd[base], prep.e_gt[base], prep.e_w[base], prep.e_ha[base]), *new]
     e_pd, e_gt, e_w, e_ha = (np.concatenate(x) for x in zip(*parts, strict=True))
     if fix.heading_of is not None and len(fix.heading_of):
         fixed = np.zeros(len(kmax), bool)
@@ -284,9 +318,29 @@ def _scores(prep: W.Prepared, settings, fix: _Fix, ref: _Reference, gt_l1) -> di
         heading = prep.gt.params[ref.tp_gt[e_pd[on]], 6]
         e_ha = e_ha.copy()
         e_ha[on] = W.heading_accuracy(heading, prep.gt.params[e_gt[on], 6])
+    n_all = len(kmax)
+    if not incremental:
+        matched = W.matched_intervals(e_pd, e_gt, e_w, kmax, n_all, n_gt, prep.n_cut)
+    elif new or len(np.concatenate(touched)):
+        reached = np.concatenate([none] + [x[1] for x in new])
+        hit = np.unique(np.r_[ref.comp[np.concatenate(touched)], ref.comp[n_pd + reached]])
+        again = np.ones(n_all, bool)  # added predictions are always matched again
+        again[:n_pd] = np.isin(ref.comp[:n_pd], hit)
+        sel, lo, hi = ref.matched
+        stay = ~again[prep.e_pd[sel]]
+        position = np.full(len(prep.e_pd), -1)
+        position[base] = np.arange(len(base))
+        sub = np.flatnonzero(again[e_pd])
+        s2, lo2, hi2 = W.matched_intervals(
+            e_pd[sub], e_gt[sub], e_w[sub], kmax, n_all, n_gt, prep.n_cut
+        )
+        matched = (np.r_[position[sel[stay]], sub[s2]], np.r_[lo[stay], lo2], np.r_[hi[stay], hi2])
+    else:
+        matched = ref.matched
     names, tps, fps, fns, has = W.family_counts(
-        "OBJECT_TYPE", prep.n_cut, e_pd, e_gt, e_w, e_ha, kmax, prep.g_type, p_type, gt_l1, None
-    )
+        "OBJECT_TYPE", prep.n_cut, e_pd, e_gt, e_w, e_ha, kmax, prep.g_type, p_type, gt_l1, None,
+        matched,
+    )  # fmt: skip
     counts = W.Counts(names, np.array(tps), np.array(fps), np.array(fns), np.array(has))
     return W._metrics(counts, settings.recall_delta)[0]
 
@@ -351,21 +405,23 @@ def waymo_breakdown(
     settings: W.WaymoSettings,
     types: list[str] | None = None,
     count_points: Callable[[BoxTable], np.ndarray] | None = None,
+    incremental: bool = True,
 ) -> Breakdown:
     """The breakdown of `pred` against `gt` under the Waymo metric `settings`.
 
     `types`: the types reported (default all four). `count_points(boxes)`: LiDAR points in
     each box (e.g. `cache_point_counts`), used for the missed GT; default `gt.num_points`.
+    `incremental=False` matches every oracle's predictions from scratch (slower, the same).
     """
     types = list(types or W.TYPES)
     prep = W.prepare(gt, pred, settings)
     unscored, unscored_names = _unscored_boxes(gt, settings)
     ref = _classify(prep, unscored, unscored_names)
     gt_l1 = prep.diff <= 1
-    baseline = _scores(prep, settings, _Fix(), ref, gt_l1)
+    baseline = _scores(prep, settings, _Fix(), ref, gt_l1, incremental)
     deltas = {}
     for name, fix in _fixes(prep, ref).items():
-        scored = _scores(prep, settings, fix, ref, gt_l1)
+        scored = _scores(prep, settings, fix, ref, gt_l1, incremental)
         deltas[name] = {
             k: {m: scored[k][m] - baseline[k][m] for m in ("AP", "APH")} for k in baseline
         }

@@ -248,17 +248,20 @@ def _first_per_group(group: np.ndarray) -> np.ndarray:
 
 
 def _match_family(
-    e_pd, e_gt, e_w, e_ha, kmax, gt_shard, gt_l1, n_pd, n_gt, n_shards, n_cut
+    e_pd, e_gt, e_w, e_ha, kmax, gt_shard, gt_l1, n_pd, n_gt, n_shards, n_cut, matched=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """TP, sum_ha and TPs on LEVEL_1 GT per (shard, cutoff) for one breakdown family.
 
     `e_*`: the family's above-threshold edges (global pred / gt indices, integer weights,
-    heading accuracies); `kmax[p]`: the last cutoff index at which prediction p is present.
+    heading accuracies); `kmax[p]`: the last cutoff index at which prediction p is present;
+    `matched`: the `matched_intervals` of these edges when already known.
     """
     tp = np.zeros((n_shards, n_cut + 1))
     ha = np.zeros((n_shards, n_cut + 1))
     tp1 = np.zeros((n_shards, n_cut + 1))
-    sel, lo, hi = matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut)
+    if matched is None:
+        matched = matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut)
+    sel, lo, hi = matched
     if len(sel):
         shard = gt_shard[e_gt[sel]]
         _add_interval(tp, shard, lo, hi, np.ones(len(lo)))
@@ -266,6 +269,12 @@ def _match_family(
         _add_interval(tp1, shard, lo, hi, gt_l1[e_gt[sel]].astype(np.float64))
     tp, ha, tp1 = (np.cumsum(x, axis=1)[:, :n_cut] for x in (tp, ha, tp1))
     return tp, ha, tp1
+
+
+def components(e_pd, e_gt, n_pd: int, n_gt: int) -> np.ndarray:
+    """Connected component of every node of the bipartite graph (predictions, then GT)."""
+    graph = coo_matrix((np.ones(len(e_pd)), (e_pd, n_pd + e_gt)), shape=(n_pd + n_gt, n_pd + n_gt))
+    return connected_components(graph, directed=False)[1]
 
 
 def matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut):
@@ -276,9 +285,7 @@ def matched_intervals(e_pd, e_gt, e_w, kmax, n_pd, n_gt, n_cut):
     e_pd, e_gt, e_w = e_pd[live_idx], e_gt[live_idx], e_w[live_idx]
     if len(e_pd) == 0:
         return none, none, none
-    # Connected components of the bipartite graph (pred nodes, then GT nodes).
-    graph = coo_matrix((np.ones(len(e_pd)), (e_pd, n_pd + e_gt)), shape=(n_pd + n_gt, n_pd + n_gt))
-    _, comp_of = connected_components(graph, directed=False)
+    comp_of = components(e_pd, e_gt, n_pd, n_gt)
     comp = comp_of[e_pd]
     # Number of distinct predictions and GT per component.
     pd_nodes = np.unique(e_pd)
@@ -434,9 +441,12 @@ def edges(pd_params, p_type, f_pd, gt_params, g_type, f_gt, thr32):
     return e_pd, e_gt, e_w, e_ha
 
 
-def family_counts(family, n_cut, e_pd, e_gt, e_w, e_ha, kmax, g_type, p_type, gt_l1, bands):
+def family_counts(
+    family, n_cut, e_pd, e_gt, e_w, e_ha, kmax, g_type, p_type, gt_l1, bands, matched=None
+):
     """Counts of one breakdown family ("OBJECT_TYPE" or "RANGE", which needs `bands` =
-    (GT bands, prediction bands)) at both levels: names, TP, FP, FN, sum_ha rows."""
+    (GT bands, prediction bands)) at both levels: names, TP, FP, FN, sum_ha rows.
+    `matched`: OBJECT_TYPE only, the `matched_intervals` of the edges when already known."""
     if family == "OBJECT_TYPE":
         n_shards, gs, ps, emask = 4, g_type, p_type, np.ones(len(e_pd), bool)
     else:
@@ -445,7 +455,7 @@ def family_counts(family, n_cut, e_pd, e_gt, e_w, e_ha, kmax, g_type, p_type, gt
         emask = g_band[e_gt] == p_band[e_pd]
     tp, ha, tp1 = _match_family(
         e_pd[emask], e_gt[emask], e_w[emask], e_ha[emask], kmax, gs, gt_l1, len(kmax),
-        len(g_type), n_shards, n_cut,
+        len(g_type), n_shards, n_cut, matched,
     )  # fmt: skip
     # Predictions present per shard and cutoff; GT per shard and level.
     present = np.zeros((n_shards, n_cut + 1))
