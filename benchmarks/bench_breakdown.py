@@ -11,15 +11,13 @@ predictions on some), timed alternately `--repeat` times (medians and their rati
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import statistics
 import time
 
 import numpy as np
 import torch
-from bench_metrics import scene
+from bench_metrics import scene, scene_parser
 
 from aydiv_cli.metrics.breakdown import waymo_breakdown
 from aydiv_cli.metrics.waymo import WaymoSettings, evaluate_waymo
@@ -53,15 +51,11 @@ def with_lookalikes(gt: BoxTable, pred: BoxTable, per_frame: int, seed: int = 1)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=1000)
-    ap.add_argument("--gt", type=int, default=100)
-    ap.add_argument("--pred", type=int, default=150)
+    ap = scene_parser(__doc__)
     ap.add_argument("--lookalikes", type=int, default=4, help="unlabelled boxes per frame")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", help="also append the JSON line to this file")
     args = ap.parse_args()
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     gt, pred = with_lookalikes(*scene(args.frames, args.gt, args.pred), args.lookalikes)
     settings = WaymoSettings()
     times: dict[str, list[tuple[float, float]]] = {"plain": [], "breakdown": []}

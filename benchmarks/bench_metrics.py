@@ -90,14 +90,20 @@ def scene(frames: int, n_gt: int, n_pred: int, seed: int = 0) -> tuple[BoxTable,
     return gt, pred
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def scene_parser(doc: str) -> argparse.ArgumentParser:
+    """Options of the scene's size (defaults: the Waymo-sized validation set)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--gt", type=int, default=100)
     ap.add_argument("--pred", type=int, default=150)
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    return ap
+
+
+def main() -> None:
+    ap = scene_parser(__doc__)
     ap.add_argument("--kitti", action="store_true", help="also time the KITTI metric")
     args = ap.parse_args()
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     gt, pred = scene(args.frames, args.gt, args.pred)
     common = {
         "frames": args.frames,

@@ -196,9 +196,7 @@ def eval_(
     if breakdown and stage.name != "waymo":
         raise UsageError(f"--breakdown: only the waymo metric has a breakdown (not {stage.name})")
     inputs = M.load_inputs(loaded, stage, pred, cache_dir, out, gt, split, preset)
-    result, doc, n_pred = M.score_file(
-        loaded, stage, pred, cache_dir, out, gt, split, preset, inputs=inputs
-    )
+    result, doc, n_pred = M.score_inputs(loaded, stage, inputs)
     errors = breakdown_of(stage, inputs) if breakdown else None
     if errors is not None:
         doc["breakdown"] = errors.to_json()
@@ -218,7 +216,7 @@ def eval_(
         written = write_plots(result.curves, plots)
         out.info(f"wrote {len(written)} PR curves to {plots}")
         if errors is not None:
-            title = run.name if run is not None else pred.name
+            title = run.resolve().name if run is not None else pred.name
             charts = write_charts(errors, plots, title)
             out.info(f"wrote {len(charts)} breakdown charts to {plots}")
     for path in (metrics_path, out_file):

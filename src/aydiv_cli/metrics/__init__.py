@@ -41,6 +41,7 @@ __all__ = [
     "metric_stage",
     "resolve_split",
     "score_file",
+    "score_inputs",
 ]
 
 
@@ -113,13 +114,15 @@ class Scored(NamedTuple):
 
 
 class Inputs(NamedTuple):
-    """What `score_file` reads: the predictions and their ground truth."""
+    """What `load_inputs` reads: the predictions and their ground truth."""
 
     predictions: BoxTable
     predictions_metadata: dict[str, str]
+    predictions_path: str
     gt: BoxTable
-    cache: FrameCache | None  # the cache split the ground truth comes from, if any
     gt_source: str
+    cache: FrameCache | None  # the cache split the ground truth comes from, if any
+    split: str | None  # its split name
 
 
 def load_inputs(
@@ -138,45 +141,37 @@ def load_inputs(
     from aydiv_cli.predictions import read_predictions, read_reference_gt
 
     classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
-    predictions, pred_meta = read_predictions(pred, classes)
+    predictions, meta = read_predictions(pred, classes)
     if gt is not None:
-        return Inputs(predictions, pred_meta, read_reference_gt(gt), None, str(gt))
+        return Inputs(predictions, meta, str(pred), read_reference_gt(gt), str(gt), None, None)
     cache_split = resolve_split(loaded, split)
     cache = ensure_split(loaded, cache_dir, cache_split, out or Output(True), preset_ref)
-    return Inputs(predictions, pred_meta, gt_from_cache(cache), cache, str(cache.path))
+    gt_table = gt_from_cache(cache)
+    return Inputs(predictions, meta, str(pred), gt_table, str(cache.path), cache, cache_split)
 
 
-def score_file(
-    loaded: LoadedPreset | None,
-    stage: MetricStage,
-    pred: Path,
-    cache_dir: Path | None = None,
-    out: Output | None = None,
-    gt: Path | None = None,
-    split: str | None = None,
-    preset_ref: str | None = None,
-    inputs: Inputs | None = None,
-) -> Scored:
-    """Score a predictions file: against `gt` (reference-format Parquet) or else the ground
-    truth of the preset's cache split (generated first for synthetic sources); `inputs`:
-    what `load_inputs` read for these arguments. The document is what `aydiv eval` writes to
+def score_file(loaded: LoadedPreset | None, stage: MetricStage, *where, **kw) -> Scored:
+    """Score a predictions file: `score_inputs` of `load_inputs(loaded, stage, *where, **kw)`."""
+    return score_inputs(loaded, stage, load_inputs(loaded, stage, *where, **kw))
+
+
+def score_inputs(loaded: LoadedPreset | None, stage: MetricStage, inputs: Inputs) -> Scored:
+    """Score what `load_inputs` read. The document is what `aydiv eval` writes to
     metrics.json: `result.to_json()` plus its `inputs`."""
-    if inputs is None:
-        inputs = load_inputs(loaded, stage, pred, cache_dir, out, gt, split, preset_ref)
     predictions, cache = inputs.predictions, inputs.cache
     if cache is None:
         result = evaluate(loaded, inputs.gt, predictions, stage=stage)
     else:
-        check_frames(inputs.gt, predictions, f"the cache {cache.path}", str(pred))
+        check_frames(inputs.gt, predictions, f"the cache {cache.path}", inputs.predictions_path)
         result = stage.evaluate(inputs.gt, predictions, _cameras_for(stage, cache, predictions))
     doc = result.to_json()
     doc["inputs"] = {
-        "predictions": str(pred),
+        "predictions": inputs.predictions_path,
         "predictions_metadata": inputs.predictions_metadata,
         "ground_truth": inputs.gt_source,
         "preset": loaded.preset.name if loaded else None,
         "preset_hash": loaded.hash if loaded else None,
-        "split": None if cache is None else resolve_split(loaded, split),
+        "split": inputs.split,
         "metric_config": stage.config.model_dump(mode="json"),
     }
     return Scored(result, doc, len(predictions))
