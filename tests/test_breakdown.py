@@ -306,3 +306,21 @@ def test_cli_breakdown_with_gt_file_and_other_metrics(synth, tmp_path):
     r = invoke("--pred", synth["pred"], "--gt", tmp_path / "gt.parquet", "--metric", "av2",
                "--breakdown")  # fmt: skip
     assert r.exit_code == 2 and "--breakdown" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_breakdown_of_a_run_goes_into_its_metrics_json(synth, tmp_path):
+    from aydiv_cli.predictions import read_predictions
+    from aydiv_cli.rundir import RunDir
+
+    run = RunDir(tmp_path / "runs" / "tiny")
+    run.write_preset(loader.load("synth-tiny"))
+    write_predictions(run.predictions("val"), read_predictions(synth["pred"])[0])
+    r = invoke("--run", run.path, "--cache-dir", synth["cache"], "--breakdown",
+               "--plots", tmp_path / "viz")  # fmt: skip
+    assert r.exit_code == 0, r.stderr
+    saved = json.loads(run.metrics_file("val").read_text())
+    assert saved["breakdown"]["types"]["VEHICLE"]["counts"]["flip"] > 0
+    assert "wrote 3 breakdown charts" in r.stderr and "Waymo error breakdown" in r.stdout
+    assert sorted(p.name for p in (tmp_path / "viz").glob("breakdown_*.png")) == [
+        "breakdown_CYCLIST.png", "breakdown_PEDESTRIAN.png", "breakdown_VEHICLE.png",
+    ]  # fmt: skip
