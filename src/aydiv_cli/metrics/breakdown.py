@@ -162,15 +162,11 @@ def _unscored_boxes(gt: BoxTable, settings: W.WaymoSettings):
     unmapped = g_type < 0
     empty = ~unmapped & (pts <= 0) if settings.drop_gt_without_points else np.zeros_like(unmapped)
     cat = gt.category if gt.category is not None else np.full(len(gt), None, object)
-    names = np.array(
-        [
-            (c or lb or "unlabelled") if u else f"{lb} (0 points)"
-            for c, lb, u in zip(cat, gt.label, unmapped, strict=True)
-        ],
-        dtype=object,
-    )
+    label = np.where(np.equal(gt.label, None), "unlabelled", gt.label.astype(str))
+    named = np.where(np.equal(cat, None) | np.equal(cat, ""), label, cat.astype(str))
+    names = np.where(unmapped, named, np.char.add(label.astype(str), " (0 points)"))
     keep = unmapped | empty
-    return gt.select(keep), names[keep]
+    return gt.select(keep), names[keep].astype(object)
 
 
 @dataclass
@@ -227,7 +223,7 @@ def _classify(prep: W.Prepared, unscored: BoxTable, unscored_names) -> _Referenc
     is_cls = arg_other >= 0
     is_loc = (best_same >= BG_IOU) & ~is_dupe
     for name, mask in (("bkg_empty", is_bkg), ("dupe", is_dupe), ("cls", is_cls)):
-        err[mask] = FP_ERRORS.index(name)  # later assignments win: TIDE's order reversed
+        err[mask] = FP_ERRORS.index(name)  # lowest priority first: TIDE's order wins
     target[is_cls] = arg_other[is_cls]
     err[is_loc] = FP_ERRORS.index("loc")
     target[is_loc] = arg_same[is_loc]
