@@ -142,8 +142,8 @@ def render_bars(
                 text = value_format.format(v)
                 (tw, _), _ = cv2.getTextSize(text, FONT, 0.33, 1)
                 xt, yt = x + (bar_w - 3) // 2 - tw // 2, y_of(v) - 4
-                if s and xt < last[0] and abs(yt - last[1]) < 12:  # would overlap: go above
-                    yt = min(yt, last[1]) - 12
+                if s and xt < last[0] and abs(yt - last[1]) < 16:  # would overlap: go above
+                    yt = min(yt, last[1]) - 14
                 cv2.putText(img, text, (xt, yt), FONT, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
                 last = (xt + tw + 2, yt)
             if errors is not None and np.isfinite(errors[g, s]) and errors[g, s] > 0:
