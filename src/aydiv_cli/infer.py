@@ -47,6 +47,7 @@ class InferResult:
     seconds: float
     model_seconds: float
     per_frame: list[dict] = field(default_factory=list)  # only when keep_frames
+    view: np.ndarray | None = None  # (N,) view index of each box, only with views
 
     @property
     def frames_per_s(self) -> float:
@@ -75,6 +76,28 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def predict_batch(model, batch, device: torch.device, amp: bool = False):
+    """The model on one batch: per sample (boxes (K, 7) in the ego frame, class index (K,),
+    score (K,)), and the seconds it took. Boxes of an augmented sample are mapped back with
+    `inv(T_aug_from_ego)`."""
+    t0 = time.perf_counter()
+    batch = batch.to(device)
+    use_amp = amp and device.type == "cuda"
+    with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+        outs = model.predict(batch)
+    _sync(device)
+    seconds = time.perf_counter() - t0
+    T = batch.T_aug_from_ego.cpu().numpy()
+    result = []
+    for i, o in enumerate(outs):  # a loop over the samples of the batch
+        bx = o["boxes"].detach().double().cpu().numpy().reshape(-1, 7)
+        if not np.allclose(T[i], np.eye(4)):
+            bx = _transform_boxes(bx, np.linalg.inv(T[i]))
+        lab = o["labels"].cpu().numpy().astype(np.int64)
+        result.append((bx, lab, o["scores"].detach().double().cpu().numpy().reshape(-1)))
+    return result, seconds
+
+
 @torch.no_grad()
 def predict_cache(
     model: torch.nn.Module,
@@ -88,43 +111,43 @@ def predict_cache(
     amp: bool = False,
     on_batch: Callable[[int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    views: list | None = None,
 ) -> InferResult:
     """Predict every frame of `cache` (or `indices`); `on_batch(n_frames)` after each batch.
-    `should_stop()` true ends early (the result then covers the frames done)."""
+    `should_stop()` true ends early (the result then covers the frames done). `views`
+    (`aydiv_cli.views.View`): every frame is seen in each, batched together (`batch_size`
+    frames x len(views) samples a forward); `result.view` says which view found each box."""
+    from aydiv_cli.views import ViewDataset
+
     model.eval()
     dataset = InferDataset(cache, builder)
     if indices is not None:
         dataset = Subset(dataset, list(indices))
+    nv = 1 if views is None else len(views)
+    if views is not None:
+        dataset = ViewDataset(dataset, views)
+        batch_size *= nv
     loader = make_loader(dataset, batch_size, workers, pin=device.type == "cuda")
     names = np.asarray(classes, dtype=object)
-    fids, labels, params, scores = [], [], [], []
+    fids, labels, params, scores, seen_in = [], [], [], [], []
     meta: dict[str, tuple[str, int]] = {}
     started = time.perf_counter()
     model_s = 0.0
     n = 0
     for batch, metas in loader:
-        t0 = time.perf_counter()
-        batch = batch.to(device)
-        use_amp = amp and device.type == "cuda"
-        with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-            outs = model.predict(batch)
-        _sync(device)
-        model_s += time.perf_counter() - t0
-        T = batch.T_aug_from_ego.cpu().numpy()
-        for i, o in enumerate(outs):  # a loop over the frames of the batch
+        outs, dt = predict_batch(model, batch, device, amp)
+        model_s += dt
+        for i, (bx, lab, sc) in enumerate(outs):  # a loop over the frames of the batch
             fid = batch.frame_ids[i]
             meta[fid] = (str(metas[i][0]), int(metas[i][1]))
-            bx = o["boxes"].detach().double().cpu().numpy().reshape(-1, 7)
-            if not np.allclose(T[i], np.eye(4)):
-                bx = _transform_boxes(bx, np.linalg.inv(T[i]))
-            k = len(bx)
-            fids.append(np.full(k, fid, dtype=object))
-            labels.append(names[o["labels"].cpu().numpy().astype(np.int64)])
+            fids.append(np.full(len(bx), fid, dtype=object))
+            labels.append(names[lab])
             params.append(bx)
-            scores.append(o["scores"].detach().double().cpu().numpy().reshape(-1))
-        n += len(outs)
+            scores.append(sc)
+            seen_in.append(np.full(len(bx), i % nv))
+        n += len(outs) // nv
         if on_batch is not None:
-            on_batch(len(outs))
+            on_batch(len(outs) // nv)
         if should_stop is not None and should_stop():
             break
     seconds = time.perf_counter() - started
@@ -136,7 +159,10 @@ def predict_cache(
     else:
         table = BoxTable.empty()
     table = table.with_frames(list(meta))
-    return InferResult(table, meta, n, seconds, model_s)
+    view = None
+    if views is not None:
+        view = np.concatenate(seen_in) if seen_in else np.zeros(0, np.int64)
+    return InferResult(table, meta, n, seconds, model_s, view=view)
 
 
 @dataclass
@@ -152,6 +178,7 @@ class RunInference:
     checkpoint_state: dict
     predictions: Path
     device: torch.device
+    tta: object | None = None  # tta.TTAResult when views beside the original ran
 
 
 def infer_run(
@@ -164,9 +191,13 @@ def infer_run(
     device: str = "auto",
     workers: int = 2,
     batch_size: int | None = None,
+    tta: str | None = None,
+    merge=None,
 ) -> RunInference:
     """Predict a split (default: the preset's eval split) with a trained run's weights (default:
-    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT)."""
+    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT).
+    `tta`: a views spec (default: the preset's `infer.tta.views`), `merge`: a
+    `boxfusion.MergeConfig` (default: `infer.tta.merge`)."""
     from aydiv_cli import metrics as M
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.errors import UsageError
@@ -174,6 +205,8 @@ def infer_run(
     from aydiv_cli.predictions import write_predictions
     from aydiv_cli.train import checkpoints as C
     from aydiv_cli.train.distributed import resolve_device
+    from aydiv_cli.tta import passes, predict_tta
+    from aydiv_cli.views import parse_views
 
     loaded = rundir.load_preset()
     p = loaded.preset
@@ -193,11 +226,23 @@ def infer_run(
     model.to(dev)
     builder = model.sample_builder_for(loaded, cache_dir, cache_split)
     bs = batch_size or p.infer.batch_size
-    with out.progress(f"infer {cache_split}", len(cache), "frames") as bar:
-        res = predict_cache(
-            model, cache, builder, list(p.dataset.classes), dev, bs, workers,
-            amp=p.train.amp, on_batch=bar.advance,
-        )  # fmt: skip
+    tcfg = p.infer.tta
+    views = parse_views(tcfg.views if tta is None else tta)
+    merge = merge or tcfg.merge
+    n_pass = passes(len(views), tcfg.views_per_batch) if len(views) > 1 else 1
+    with out.progress(f"infer {cache_split}", len(cache) * n_pass, "frames") as bar:
+        done_tta = None
+        if len(views) > 1:
+            done_tta = predict_tta(
+                model, cache, builder, list(p.dataset.classes), dev, views, merge, bs, workers,
+                tcfg.views_per_batch, p.train.amp, bar.advance,
+            )  # fmt: skip
+            res = done_tta.result
+        else:
+            res = predict_cache(
+                model, cache, builder, list(p.dataset.classes), dev, bs, workers,
+                amp=p.train.amp, on_batch=bar.advance,
+            )  # fmt: skip
     target = target or rundir.predictions(role)
     meta = {
         "preset": p.name,
@@ -206,9 +251,16 @@ def infer_run(
         "checkpoint_epoch": ckpt.get("epoch"),
         "checkpoint_step": ckpt.get("global_step"),
         "split": cache_split,
+        "dataset": p.dataset.name,
+        "classes": ",".join(p.dataset.classes),
     }
+    if done_tta is not None:
+        meta["tta"] = ",".join(v.name for v in views)
+        meta["merge"] = merge.model_dump_json()
     write_predictions(target, res.table, meta)
-    return RunInference(res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev)
+    return RunInference(
+        res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev, done_tta
+    )
 
 
 def merge_tables(tables: list[BoxTable]) -> BoxTable:

@@ -17,14 +17,22 @@ from aydiv_cli.cli.common import (
     LoaderWorkersOpt,
     command,
 )
+from aydiv_cli.cli.merge_opts import (
+    FormatOpt,
+    MergeIouOpt,
+    MergeOpt,
+    merge_config,
+    tta_report,
+    tta_table,
+)
 from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
 from aydiv_cli.console import Output
-from aydiv_cli.errors import UsageError
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
     "Example: aydiv infer --run runs/tiny --split val --viz runs/tiny/viz --workers 2 "
-    "(then: aydiv eval --run runs/tiny)"
+    "(then: aydiv eval --run runs/tiny); TTA: aydiv infer --run runs/tiny "
+    "--tta flip_y,rot:-0.3927,rot:0.3927 --merge wbf --out runs/tiny/predictions/val-tta.parquet"
 )
 
 
@@ -59,14 +67,18 @@ def infer(
         int | None,
         typer.Option("--viz-limit", min=1, metavar="N", help="pictures of the first N frames"),
     ] = None,
-    fmt: Annotated[
-        str,
+    fmt: FormatOpt = "parquet",
+    tta: Annotated[
+        str | None,
         typer.Option(
-            "--format",
-            metavar="parquet|av2",
-            help="av2: also write the Argoverse 2 submission feather beside --out",
+            "--tta",
+            metavar="SPEC",
+            help="test-time views beside the original, e.g. flip_y,rot:-0.3927,rot:0.3927 "
+            "(flip_x, flip_y, rot:RAD, scale:S, joined by +); default: the preset's infer.tta",
         ),
-    ] = "parquet",
+    ] = None,
+    merge: MergeOpt = None,
+    merge_iou: MergeIouOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,
@@ -78,24 +90,22 @@ def infer(
     json_mode: JsonOpt = False,
 ) -> None:
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
-    from aydiv_cli.infer import infer_run, write_av2_feather
+    from aydiv_cli.infer import infer_run
+    from aydiv_cli.outputs import check_format, write_format
     from aydiv_cli.train import quiet_library_warnings
 
     quiet_library_warnings()
     set_threads(threads)
     out = Output(json_mode)
-    if fmt not in ("parquet", "av2"):
-        raise UsageError(f"--format {fmt!r}: expected parquet or av2")
+    check_format(fmt)
+    rundir = RunDir.open(run)
+    cfg = merge_config(rundir.load_preset().preset.infer.tta.merge, merge, merge_iou)
     done = infer_run(
-        RunDir.open(run), cache_dir, out, split, checkpoint, out_file, device, workers, batch_size
+        rundir, cache_dir, out, split, checkpoint, out_file, device, workers, batch_size, tta, cfg
     )
     rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
     checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
-    written = {"predictions": str(target)}
-    if fmt == "av2":
-        feather = target.with_suffix(".feather")
-        write_av2_feather(feather, res.table, res.frame_meta)
-        written["av2"] = str(feather)
+    written = {"predictions": str(target), **write_format(fmt, target, res.table, res.frame_meta)}
     pictures = 0
     if viz is not None:
         pictures = _pictures(viz, viz_limit, cache, res, p, out)
@@ -113,6 +123,8 @@ def infer(
         "pictures": pictures,
         "files": written,
     }
+    if done.tta is not None:
+        doc["tta"] = tta_report(done.tta)
     if json_mode:
         out.result(doc)
         return
@@ -124,6 +136,8 @@ def infer(
         f"{res.model_frames_per_s:.2f}", str(dev), str(target),
     )  # fmt: skip
     out.show(t)
+    if done.tta is not None:
+        out.show(tta_table(doc["tta"]))
     for k, v in written.items():
         if k != "predictions":
             out.info(f"wrote {k}: {v}")

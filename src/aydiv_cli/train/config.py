@@ -18,6 +18,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from aydiv_cli.views import TTAConfig
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -103,3 +105,4 @@ class VizConfig(_Section):
 class InferConfig(_Section):
     batch_size: int = Field(4, ge=1, description="frames per inference batch")
     viz: VizConfig = Field(default_factory=VizConfig)
+    tta: TTAConfig = Field(default_factory=TTAConfig, description="test-time augmentation")
