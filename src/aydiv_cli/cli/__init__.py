@@ -43,6 +43,7 @@ def _register() -> None:
         ablate_cmd,
         convert_cmd,
         depth_cmd,
+        ensemble_cmd,
         eval_cmd,
         infer_cmd,
         presets_cmd,
@@ -55,6 +56,7 @@ def _register() -> None:
     app.command("train", epilog=train_cmd.EXAMPLE)(train_cmd.train)
     app.command("infer", epilog=infer_cmd.EXAMPLE)(infer_cmd.infer)
     app.command("eval", epilog=eval_cmd.EXAMPLE)(eval_cmd.eval_)
+    app.command("ensemble", epilog=ensemble_cmd.EXAMPLE)(ensemble_cmd.ensemble)
     app.command("ablate", epilog=ablate_cmd.EXAMPLE)(ablate_cmd.ablate)
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
