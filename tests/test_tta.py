@@ -115,8 +115,17 @@ def test_views_batched_or_one_at_a_time_give_the_same_fused_boxes(model, micro):
     classes = list(micro[0].preset.dataset.classes)
     views = parse_views("flip_y,rot:0.3927")
     runs = [
-        predict_tta(net, val, builder, classes, torch.device("cpu"), views, MergeConfig(),
-                    batch_size=2, views_per_batch=k)  # fmt: skip
+        predict_tta(
+            net,
+            val,
+            builder,
+            classes,
+            torch.device("cpu"),
+            views,
+            MergeConfig(),
+            batch_size=2,
+            views_per_batch=k,
+        )  # fmt: skip
         for k in (0, 1)
     ]
     a, b = (r.result.table for r in runs)
@@ -146,6 +155,7 @@ def test_infer_tta_cli_reports_each_view(micro, tmp_path):
     assert json.loads(meta["merge"]) == {"method": "nms", "iou": 0.5,
                                          "iou_per_class": {"CYCLIST": 0.4}}  # fmt: skip
     assert out.with_suffix(".feather").is_file()
+    bad_out = tmp_path / "x.parquet"
     bad = CliRunner().invoke(app, ["infer", "--run", str(rd.path), "--cache-dir", str(cache),
-                                   "--tta", "flip_q", "--out", str(tmp_path / "x.parquet")])  # fmt: skip
-    assert bad.exit_code == 2 and "flip_q" in bad.stderr and not (tmp_path / "x.parquet").exists()
+                                   "--tta", "flip_q", "--out", str(bad_out)])  # fmt: skip
+    assert bad.exit_code == 2 and "flip_q" in bad.stderr and not bad_out.exists()
