@@ -159,3 +159,23 @@ def test_infer_tta_cli_reports_each_view(micro, tmp_path):
     bad = CliRunner().invoke(app, ["infer", "--run", str(rd.path), "--cache-dir", str(cache),
                                    "--tta", "flip_q", "--out", str(bad_out)])  # fmt: skip
     assert bad.exit_code == 2 and "flip_q" in bad.stderr and not bad_out.exists()
+
+
+def test_preset_infer_tta_is_the_default_and_identity_turns_it_off(
+    micro, tmp_path, tmp_path_factory
+):
+    cache, preset = micro[1], str(micro_preset(tmp_path_factory))
+    sets = ["infer.tta.views=flip_y", "infer.tta.views_per_batch=1", "infer.tta.merge.iou=0.6"]
+    with_tta = loader.load(preset, sets)
+    rd = RunDir(tmp_path / "run")
+    rd.write_preset(with_tta)
+    fresh_checkpoint(with_tta, rd.last_checkpoint, seed=3)
+    args = ["infer", "--run", str(rd.path), "--cache-dir", str(cache), "--workers", "0", "--json"]
+    r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "a.parquet")])
+    assert r.exit_code == 0, r.stderr[-3000:]
+    assert [v["view"] for v in json.loads(r.stdout)["tta"]["views"]] == ["identity", "flip_y"]
+    assert json.loads(read_predictions(tmp_path / "a.parquet")[1]["merge"])["iou"] == 0.6
+    r = CliRunner().invoke(app, [*args, "--tta", "identity", "--out", str(tmp_path / "b.parquet")])
+    assert r.exit_code == 0 and "tta" not in json.loads(r.stdout)
+    with pytest.raises(UsageError, match="scale"):
+        loader.load(preset, ["infer.tta.views=scale:0"])
