@@ -23,6 +23,8 @@ different classes never fuse). Readings chosen:
 - One source: returned unchanged (fusing a model's boxes with themselves is not TTA).
 NMS (`method: nms`): per class and frame, greedy rotated-BEV NMS over all sources by fusion
 weight; a kept box keeps its place and gets score x weight / max weight.
+Frames are fused in groups of at most `MAX_PAIRS` box pairs, so memory stays bounded on a
+whole Waymo split.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from aydiv_cli.errors import UsageError
 from aydiv_cli.predictions import BoxTable
 
 __all__ = ["MergeConfig", "fuse", "fuse_tables", "parse_merge_iou"]
+
+MAX_PAIRS = 2_000_000  # box pairs (an upper bound: boxes per frame squared) fused at once
 
 
 class MergeConfig(BaseModel):
@@ -96,6 +100,10 @@ def _assign(params, frame_code, leaders, thr) -> np.ndarray:
     box = np.repeat(np.arange(n), per_box)
     within = np.arange(len(box)) - np.repeat(np.cumsum(per_box) - per_box, per_box)
     leader = sorted_leaders[np.repeat(start[frame_code], per_box) + within]
+    radius = np.hypot(params[:, 3], params[:, 4]) / 2  # boxes farther apart cannot overlap
+    gap = np.hypot(*(params[box, :2] - params[leader, :2]).T)
+    near = gap <= radius[box] + radius[leader]
+    box, leader = box[near], leader[near]
     iou = bev_iou_aligned(torch.from_numpy(params[box]), torch.from_numpy(params[leader]))
     ok = (iou.numpy() > thr) | (box == leader)
     first_box, first = np.unique(box[ok], return_index=True)
@@ -140,14 +148,19 @@ def fuse(table: BoxTable, source: np.ndarray, weights, cfg: MergeConfig) -> BoxT
     fcode_of = {f: i for i, f in enumerate(frames)}
     frame_code = np.array([fcode_of[f] for f in table.frame_id], dtype=np.int64)
     merge = _wbf if cfg.method == "wbf" else _nms
+    cost = np.bincount(frame_code, minlength=len(frames)).astype(np.float64) ** 2
+    chunk = ((np.cumsum(cost) - cost) // MAX_PAIRS)[frame_code]  # frames in bounded groups
     parts = []
     for label in sorted(set(table.label.tolist()) - {None}):  # a loop over classes
-        sel = table.label == label
-        p, s, fc = merge(
-            table.params[sel], table.score[sel], source[sel], weights, frame_code[sel],
-            cfg.threshold(label),
-        )  # fmt: skip
-        parts.append((p, s, fc, np.full(len(p), label, dtype=object)))
+        for k in np.unique(chunk):  # and over groups of frames (bounded memory)
+            sel = (table.label == label) & (chunk == k)
+            if not sel.any():
+                continue
+            p, s, fc = merge(
+                table.params[sel], table.score[sel], source[sel], weights, frame_code[sel],
+                cfg.threshold(label),
+            )  # fmt: skip
+            parts.append((p, s, fc, np.full(len(p), label, dtype=object)))
     if not parts:
         return BoxTable.empty().with_frames(frames)
     p, s, fc, lab = (np.concatenate(x) for x in zip(*parts, strict=True))
