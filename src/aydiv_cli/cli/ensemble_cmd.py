@@ -51,6 +51,9 @@ def ensemble(
     cfg = merge_config(MergeConfig(), merge, merge_iou)
     w = E.parse_weights(weights, len(pred))
     members = E.read_members(pred)
+    import aydiv_cli.geometry  # noqa: F401  (imported before the merge is timed)
+    import aydiv_cli.infer  # noqa: F401
+
     t0 = time.perf_counter()
     table, meta = E.ensemble(members, w, cfg)
     seconds = time.perf_counter() - t0
