@@ -23,7 +23,7 @@ MergeOpt = Annotated[
         "--merge",
         metavar="wbf|nms",
         help="how boxes of views/models merge: 3D weighted box fusion or NMS "
-        "(default: the preset's infer.tta.merge.method, wbf)",
+        "(default wbf; infer: the preset's infer.tta.merge)",
     ),
 ]
 MergeIouOpt = Annotated[
@@ -32,7 +32,7 @@ MergeIouOpt = Annotated[
         "--merge-iou",
         metavar="T|CLASS=T,..",
         help="BEV IoU that clusters boxes, for every class and/or per class "
-        "(default: infer.tta.merge, 0.55)",
+        "(default 0.55; infer: the preset's infer.tta.merge)",
     ),
 ]
 
