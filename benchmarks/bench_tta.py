@@ -7,7 +7,9 @@ runs/s0` and the same with `--set train.seed=1 --out runs/s1`). Rows (one JSON l
 appended to --out): `plain` (run A), `tta` (run A, the original plus `--views`, merged by
 WBF), `ensemble` (runs A and B plain, fused by WBF, weights 1,1), plus `plain-b`. Time:
 model seconds of inference (sum over runs for the ensemble) and the merge; all through
-the `aydiv` command line, one thread.
+the `aydiv` command line, one thread. For a larger val split than the preset's 16 frames,
+convert one into another cache: `aydiv convert --preset synth-tiny --set
+source.config.frames.val=64 --split val --cache-dir aydiv-data/cache64`.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def main() -> None:
     ):  # fmt: skip
         rows.append({
             "bench": "tta", "row": name, "preset": "synth-tiny", "frames": frames,
+            "cache_dir": str(a.cache_dir), "views_spec": a.views,
             "mAPH_L2": round(evaluate(run, pred, a.cache_dir), 4),
             "model_s": round(model_s, 2), "model_ms_per_frame": round(1000 * model_s / frames, 1),
             "boxes": pq.read_metadata(pred).num_rows, **extra,
