@@ -6,7 +6,8 @@
     done = infer_run(RunDir.open("runs/x"), cache_dir, Output())   # what `aydiv infer` does
 
 Samples are not augmented, so predictions come out in the ego frame (DESIGN §3); boxes of an
-augmented sample are mapped back with `inv(T_aug_from_ego)` all the same. Frames are read and
+augmented sample are mapped back with `inv(T_aug_from_ego)` all the same (test-time views,
+`predict_cache(views=...)` and `aydiv_cli.tta`, rely on that). Frames are read and
 decoded by DataLoader workers while the model runs. Throughput is reported for the whole
 loop (frames/s, reading included) and for the model alone.
 """
