@@ -29,20 +29,24 @@ class Av2Config(StageConfig):
     num_recall_samples: int = Field(101, ge=2)
     max_range_m: float = Field(150.0, gt=0)
     max_num_dts_per_category: int = Field(100, ge=1)
+    extra_ranges_m: list[float] = Field(
+        default_factory=list,
+        description="also report the summary at these maximum ranges (keys `mCDS@200m`, ...)",
+    )
 
 
 class Av2Metric(MetricStage):
     name: ClassVar[str] = "av2"
     Config: ClassVar[type[Av2Config]] = Av2Config
 
-    def settings(self) -> Av2Settings:
+    def settings(self, max_range_m: float | None = None) -> Av2Settings:
         c = self.config
         return Av2Settings(
             categories=None if c.categories is None else tuple(c.categories),
             affinity_thresholds_m=tuple(c.affinity_thresholds_m),
             tp_threshold_m=c.tp_threshold_m,
             num_recall_samples=c.num_recall_samples,
-            max_range_m=c.max_range_m,
+            max_range_m=c.max_range_m if max_range_m is None else max_range_m,
             max_num_dts_per_category=c.max_num_dts_per_category,
         )
 
@@ -56,6 +60,11 @@ class Av2Metric(MetricStage):
             "mASE": avg["ASE"],
             "mAOE": avg["AOE"],
         }
+        at_range = {}
+        for r in self.config.extra_ranges_m:  # the same numbers at other maximum ranges
+            avg_r = evaluate_av2(gt, pred, self.settings(r)).metrics["AVERAGE_METRICS"]
+            at_range[f"{r:g}m"] = avg_r
+            summary.update({f"m{m}@{r:g}m": avg_r[m] for m in ("CDS", "AP", "ATE", "ASE", "AOE")})
         curves = {
             f"av2_{c}": Curve(
                 f"AV2 {c}: precision envelope per distance threshold (m)",
@@ -70,6 +79,8 @@ class Av2Metric(MetricStage):
             "ap_per_threshold": out.ap_per_threshold,
             "metrics_rounded": out.rounded(),
         }
+        if at_range:
+            details["average_metrics_at_range"] = at_range
         return MetricResult("av2", out.metrics, summary, ("mCDS", avg["CDS"]), details, curves)
 
     def tables(self, result: MetricResult) -> list:

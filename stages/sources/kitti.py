@@ -130,6 +130,12 @@ class KittiSource(SourceStage):
         except (OSError, UnicodeDecodeError) as e:
             raise BadFile(listing, f"cannot read the index list ({e})") from None
 
+    def split_folder(self, split: str) -> Path:
+        """The folder (`training/` or `testing/`) a split's frames are read from."""
+        if split not in self._splits:
+            raise UsageError(f"kitti has no split {split!r} (it has: {', '.join(self._splits)})")
+        return self.source_dir / self._splits[split][0]
+
     def _plan(self, split: str) -> dict[str, tuple[WorkUnit, str, list[str]]]:
         """unit name -> (unit, folder, indices), computed once per split."""
         if split not in self._units:

@@ -19,7 +19,6 @@ from aydiv_cli.cli.common import (
 )
 from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
 from aydiv_cli.console import Output
-from aydiv_cli.errors import UsageError
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
@@ -63,10 +62,17 @@ def infer(
         str,
         typer.Option(
             "--format",
-            metavar="parquet|av2",
-            help="av2: also write the Argoverse 2 submission feather beside --out",
+            metavar="parquet|waymo|av2|kitti",
+            help="also write a leaderboard submission beside --out: waymo .bin (Objects "
+            "protobuf), av2 .feather, kitti folder of label_2-style .txt",
         ),
     ] = "parquet",
+    source_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
+        ),
+    ] = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,
@@ -78,24 +84,27 @@ def infer(
     json_mode: JsonOpt = False,
 ) -> None:
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
-    from aydiv_cli.infer import infer_run, write_av2_feather
+    from aydiv_cli import submission as S
+    from aydiv_cli.infer import infer_run
     from aydiv_cli.train import quiet_library_warnings
 
     quiet_library_warnings()
     set_threads(threads)
     out = Output(json_mode)
-    if fmt not in ("parquet", "av2"):
-        raise UsageError(f"--format {fmt!r}: expected parquet or av2")
+    if fmt != "parquet":
+        S.check_submission(fmt, RunDir.open(run).load_preset().preset.dataset.classes, source_dir)
     done = infer_run(
         RunDir.open(run), cache_dir, out, split, checkpoint, out_file, device, workers, batch_size
     )
     rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
     checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
     written = {"predictions": str(target)}
-    if fmt == "av2":
-        feather = target.with_suffix(".feather")
-        write_av2_feather(feather, res.table, res.frame_meta)
-        written["av2"] = str(feather)
+    if fmt != "parquet":
+        info = S.frame_info(fmt, res.frame_meta, cache, done.loaded, cache_split, source_dir)
+        paths = S.write_submission(
+            fmt, res.table, S.submission_path(fmt, target), classes=p.dataset.classes, frames=info
+        )
+        written[fmt] = str(paths[0]) if len(paths) == 1 else [str(q) for q in paths]
     pictures = 0
     if viz is not None:
         pictures = _pictures(viz, viz_limit, cache, res, p, out)

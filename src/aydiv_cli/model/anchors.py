@@ -82,12 +82,22 @@ def assign_anchors(anchor_set: dict[str, torch.Tensor], gt: torch.Tensor, gt_cls
     gt_index = torch.zeros(n, dtype=torch.long, device=dev)
     if m == 0:
         return AnchorTargets(labels, gt_index)
-    iou = nearest_bev_iou(anchors, gt.to(anchors.dtype))
-    iou = torch.where(acls[:, None] == gt_cls[None, :], iou, torch.zeros_like(iou))
-    a_max, a_arg = iou.max(1)
-    g_max = iou.max(0).values
-    g_max = torch.where(g_max > 0, g_max, torch.full_like(g_max, -1.0))
-    force = (iou == g_max[None, :]).any(1)
+    # IoU only between an anchor and the GT of its class (other pairs count as 0), one class
+    # at a time, so memory is sum_c N_c M_c rather than N M (20 classes at 200 m: 10 M anchors)
+    a_max = torch.zeros(n, dtype=anchors.dtype, device=dev)
+    a_arg = torch.zeros(n, dtype=torch.long, device=dev)
+    force = torch.zeros(n, dtype=torch.bool, device=dev)
+    for c in torch.unique(gt_cls).tolist():  # a loop over the classes present
+        ai = torch.nonzero(acls == c).squeeze(1)
+        gi = torch.nonzero(gt_cls == c).squeeze(1)
+        if len(ai) == 0:
+            continue
+        iou = nearest_bev_iou(anchors[ai], gt[gi].to(anchors.dtype))
+        c_max, c_arg = iou.max(1)
+        a_max[ai], a_arg[ai] = c_max, gi[c_arg]
+        g_max = iou.max(0).values
+        g_max = torch.where(g_max > 0, g_max, torch.full_like(g_max, -1.0))
+        force[ai] = (iou == g_max[None, :]).any(1)
     pos = a_max >= anchor_set["matched"]
     neg = a_max < anchor_set["unmatched"]
     labels = torch.full((n,), -1, dtype=torch.long, device=dev)
