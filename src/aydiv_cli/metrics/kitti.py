@@ -163,6 +163,11 @@ def _assign(pb: _Problem, min_overlap: float, thresholds: np.ndarray | None):
     """
     F, G, D = pb.overlap.shape
     T = 1 if thresholds is None else len(thresholds)
+    if D == 0:  # no detection of the class in these frames (argmax needs one)
+        if thresholds is None:
+            return np.zeros(0)
+        valid = int((pb.gt_real & ~pb.gt_ign).sum())
+        return np.zeros(T, np.int64), np.zeros(T, np.int64), np.full(T, valid, np.int64)
     ok = pb.overlap > min_overlap  # (F, G, D)
     assigned = np.zeros((T, F, D), bool)
     if thresholds is None:

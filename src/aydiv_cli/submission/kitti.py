@@ -103,7 +103,7 @@ def write_kitti(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         for fid, (index, _) in frame_meta.items():  # one file per frame
-            lo, hi = np.searchsorted(fids, [fid, fid + "\0"])
+            lo, hi = np.searchsorted(fids, fid, "left"), np.searchsorted(fids, fid, "right")
             sel = boxes.select(order[lo:hi])
             text = ""
             if len(sel):
