@@ -12,7 +12,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.feather as feather
-import pytest
 from test_source_common import fixture
 from trainkit import one_thread
 
@@ -56,7 +55,7 @@ RANGE = {  # a 51.2 m x 51.2 m window of each dataset's ego frame
 KEYS = {  # native metric keys eval must report
     "kitti": ("Car_3d/moderate_R40", {"Car_3d", "Car_bev", "Pedestrian_3d", "Cyclist_bev"}),
     "av2": ("mCDS", {"AVERAGE_METRICS", "REGULAR_VEHICLE", "PEDESTRIAN"}),
-    "waymo": ("mAPH_L2", {"OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", "OBJECT_TYPE_TYPE_PEDESTRIAN_LEVEL_1"}),
+    "waymo": ("mAPH_L2", {"OBJECT_TYPE_TYPE_VEHICLE_LEVEL_2", "OBJECT_TYPE_TYPE_CYCLIST_LEVEL_1"}),
 }
 
 
@@ -85,8 +84,19 @@ def pipeline(tmp: Path, preset: str, source: Path, split: str, infer_extra=()):
     losses = [r["loss"]["total"] for r in log if r["kind"] == "step"]
     assert len(losses) == 2 and all(np.isfinite(losses))
     doc = json.loads(
-        aydiv("infer", "--run", run, "--cache-dir", cache, "--format", preset, *infer_extra,
-              "--workers", "0", "--json").stdout  # fmt: skip
+        aydiv(
+            "infer",
+            "--run",
+            run,
+            "--cache-dir",
+            cache,
+            "--format",
+            preset,
+            *infer_extra,
+            "--workers",
+            "0",
+            "--json",
+        ).stdout  # fmt: skip
     )
     metrics = json.loads(aydiv("eval", "--run", run, "--cache-dir", cache, "--json").stdout)
     name, keys = KEYS[preset]
