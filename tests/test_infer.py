@@ -45,7 +45,7 @@ def invoke(*args):
 def test_infer_writes_predictions_av2_and_pictures(run, tmp_path):
     rd, cache, loaded = run
     viz = tmp_path / "viz"
-    r = invoke("infer", "--run", rd.path, "--cache-dir", cache, "--format", "av2", "--viz", viz,
+    r = invoke("infer", "--run", rd.path, "--cache-dir", cache, "--format", "waymo", "--viz", viz,
                "--viz-limit", "2", "--workers", "1", "--batch-size", "3", "--json")  # fmt: skip
     assert r.exit_code == 0, r.stderr[-3000:]
     doc = json.loads(r.stdout)
@@ -75,8 +75,19 @@ def test_infer_writes_predictions_av2_and_pictures(run, tmp_path):
     assert np.allclose(table.params[mine], out["boxes"].double().numpy(), atol=1e-5)
     assert np.allclose(table.score[mine], out["scores"].double().numpy(), atol=1e-6)
 
-    # the Argoverse 2 submission table
-    av2 = feather.read_table(path.with_suffix(".feather"))
+    # the Waymo submission (--format waymo) holds the same boxes
+    from aydiv_cli.submission.waymo import read_waymo
+
+    ctx, ts, wb = read_waymo([doc["files"]["waymo"]])
+    assert np.array_equal(wb.params, table.params) and wb.label.tolist() == table.label.tolist()
+
+    # the Argoverse 2 submission table (its writer; --format av2 refuses these class names)
+    from aydiv_cli.infer import write_av2_feather
+
+    write_av2_feather(
+        tmp_path / "av2.feather", table, {f.frame_id: (f.segment, f.timestamp_us) for f in val}
+    )
+    av2 = feather.read_table(tmp_path / "av2.feather")
     assert tuple(av2.column_names) == AV2_COLUMNS and av2.num_rows == len(table)
     d = av2.to_pydict()
     seg = {f.frame_id: (f.segment, f.timestamp_us) for f in val}
@@ -128,8 +139,8 @@ def test_infer_with_a_checkpoint_of_another_model(run, tmp_path):
     msg = " ".join(r.stderr.split())
     assert msg.count("aydiv: error:") == 1 and "Traceback" not in msg
     assert "module bev" in msg and "differ in shape" in msg
-    r = invoke("infer", "--run", rd.path, "--format", "kitti")
-    assert r.exit_code == 2 and "--format 'kitti'" in r.stderr
+    r = invoke("infer", "--run", rd.path, "--format", "nuscenes")
+    assert r.exit_code == 2 and "--format 'nuscenes'" in r.stderr
 
 
 def test_bev_canvas_orientation():

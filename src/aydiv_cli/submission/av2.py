@@ -6,20 +6,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from aydiv_cli.errors import UsageError
 from aydiv_cli.predictions import BoxTable
 from aydiv_cli.sources.av2_format import CATEGORIES, NOT_EVALUATED
+from aydiv_cli.submission.names import refuse_unknown
 
 EVALUATED = tuple(c for c in CATEGORIES if c not in NOT_EVALUATED)
 
 
 def check_classes(classes: list[str]) -> None:
-    bad = [c for c in classes if c not in EVALUATED]
-    if bad:
-        raise UsageError(
-            f"--format av2: class {bad[0]!r} is not an Argoverse 2 evaluation category "
-            f"(the preset's classes must be AV2 names such as REGULAR_VEHICLE, PEDESTRIAN)"
-        )
+    what = "an Argoverse 2 evaluation category (AV2 names such as REGULAR_VEHICLE, PEDESTRIAN)"
+    refuse_unknown("av2", classes, EVALUATED, what)
 
 
 def write_av2(

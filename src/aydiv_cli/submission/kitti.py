@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.errors import DataError
 from aydiv_cli.frames import wrap_angle
 from aydiv_cli.metrics.groundtruth import FrameCameras
 from aydiv_cli.metrics.kitti import project_bbox2d
@@ -34,17 +34,13 @@ from aydiv_cli.sources.kitti_format import (
     format_labels,
     parse_calib,
 )
+from aydiv_cli.submission.names import check_labels, refuse_unknown
 
 KITTI_TYPES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc")
 
 
 def check_classes(classes: list[str]) -> None:
-    bad = [c for c in classes if c not in KITTI_TYPES]
-    if bad:
-        raise UsageError(
-            f"--format kitti: class {bad[0]!r} is not a KITTI object type "
-            f"({', '.join(KITTI_TYPES)})"
-        )
+    refuse_unknown("kitti", classes, KITTI_TYPES, f"a KITTI object type ({', '.join(KITTI_TYPES)})")
 
 
 def read_calib(calib_dir: Path, index: str) -> KittiCalib:
@@ -94,9 +90,7 @@ def write_kitti(
     the folder appears complete or not at all. Returns the folder."""
     check_classes(classes)
     out = Path(out)
-    unknown = sorted({str(lb) for lb in boxes.label if lb not in set(classes)})
-    if unknown:
-        raise UsageError(f"--format kitti: label {unknown[0]!r} is not one of the classes")
+    check_labels("kitti", boxes, classes)
     order = np.argsort(boxes.frame_id.astype(str), kind="stable")
     fids = boxes.frame_id[order].astype(str)
     out.parent.mkdir(parents=True, exist_ok=True)

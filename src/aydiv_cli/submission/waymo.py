@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from aydiv_cli.atomic import write_bytes
-from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.errors import DataError
 from aydiv_cli.predictions import BoxTable
+from aydiv_cli.submission.names import check_labels, refuse_unknown
 from aydiv_cli.submission.waymo_proto import WAYMO_TYPES, objects_class
 
 MAX_OBJECTS_PER_FILE = 1_000_000
@@ -36,12 +37,9 @@ def waymo_type(name: str) -> int | None:
 
 
 def check_classes(classes: list[str]) -> None:
-    bad = [c for c in classes if waymo_type(c) is None]
-    if bad:
-        raise UsageError(
-            f"--format waymo: class {bad[0]!r} is not a Waymo object type "
-            f"(VEHICLE, PEDESTRIAN, SIGN, CYCLIST)"
-        )
+    known = [c for c in classes if waymo_type(c) is not None]
+    what = "a Waymo object type (VEHICLE, PEDESTRIAN, SIGN, CYCLIST)"
+    refuse_unknown("waymo", classes, known, what)
 
 
 def shard_paths(out: Path, shards: int) -> list[Path]:
@@ -63,9 +61,7 @@ def write_waymo(
     if len(boxes) and not np.isfinite(boxes.params).all():
         raise DataError(f"{out}: a box has a non-finite parameter")
     types = {c: waymo_type(c) for c in classes}
-    unknown = sorted({str(lb) for lb in boxes.label if lb not in types})
-    if unknown:
-        raise UsageError(f"--format waymo: label {unknown[0]!r} is not one of the classes")
+    check_labels("waymo", boxes, classes)
     shards = max(1, math.ceil(len(boxes) / max_objects_per_file))
     Objects = objects_class()
     files = [Objects() for _ in range(shards)]
