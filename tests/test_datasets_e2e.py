@@ -114,11 +114,24 @@ def check_kitti_files(doc, indices):
     assert {r[0] for r in rows} <= {"Car", "Pedestrian", "Cyclist"}
 
 
-def test_kitti_fixture_end_to_end(tmp_path):
+def test_kitti_fixture_end_to_end(tmp_path, monkeypatch):
     root = fixture("kitti")
     doc, _ = pipeline(tmp_path, "kitti", root, "training", ("--source-dir", root))
     assert doc["frames"] == 2
     check_kitti_files(doc, ["000000", "000001"])
+    # learned depth without its checkpoint: one line saying what to run, nothing written
+    from typer.testing import CliRunner
+
+    from aydiv_cli.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    args = ["train", "--preset", "kitti", "--cache-dir", "cache", "--out", "run-learned"]
+    sets = [*SMALL, *(f"dataset.splits.{r}=training" for r in ("train", "val"))]
+    args += [a for s in sets for a in ("--set", s)]
+    r = CliRunner().invoke(app, [*args, "--set", "depth.method.name=learned"])
+    assert r.exit_code == 1 and r.stderr.count("\n") == 1, r.stderr
+    assert "no such checkpoint; train it: aydiv depth train --preset kitti" in r.stderr
+    assert not (tmp_path / "run-learned").exists()
 
 
 def test_kitti_synthetic_end_to_end(tmp_path):
