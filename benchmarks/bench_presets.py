@@ -7,10 +7,12 @@ one synthetic frame (the `synth` world's LiDAR and boxes, relabelled to the pres
 classes, with the dataset's camera rig: waymo 5 x 1920x1280, av2 7 x 2048x1550, kitti 1 x
 1242x375 noise JPEGs), one warm-up step, then `--repeat` timed steps of forward, backward
 and AdamW (fp32: CPU has no autocast here). `--range R` overrides the perception range to
-+-R m (av2's memory fit at 50/75/100 m); `--lidar-only` drops the image branch.
++-R m; `--lidar-only` drops the image branch; `--dense-only` times only the range-dependent
+dense part (BEV backbone, RPN head and loss on a random BEV input of the grid's size).
 
     python benchmarks/bench_presets.py [--preset av2,kitti,waymo] [--range 50,100]
-        [--lidar-only] [--repeat 1] [--threads 1] [--mem-limit-gb 16] [--timeout 900]
+        [--lidar-only] [--dense-only] [--set KEY=VALUE] [--repeat 1] [--threads 1]
+        [--mem-limit-gb 16] [--timeout 900]
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ LIDAR_ONLY = ["model.image_backbone.name=none", "model.fusion.name=none",
 
 def overrides(args) -> list[str]:
     out = list(LIDAR_ONLY) if args.lidar_only else []
+    out += args.set
     if args.range:
         from aydiv_cli.config import loader
 
@@ -70,27 +73,40 @@ def measure(args) -> dict:
     batch = collate([sample])
     opt = torch.optim.AdamW(det.parameters(), lr=1e-3)
     det.train()
+    vx = loaded.preset.model.voxel
+    bev_hw = [round((vx.point_range[i + 3] - vx.point_range[i]) / vx.voxel_size[i] / 8)
+              for i in (1, 0)]  # fmt: skip
+    bev_in = next(m for m in det.bev.modules() if isinstance(m, torch.nn.Conv2d)).in_channels
 
     def step():
-        out = det(batch)
+        if args.dense_only:  # the BEV backbone, RPN head and RPN loss on a random BEV input
+            x = torch.randn(1, bev_in, *bev_hw)
+            out = det.rpn(det.bev(x))
+            losses, _ = det.rpn.loss(out, batch.gt_boxes, batch.gt_labels)
+            out = {"total": sum(losses.values())}
+        else:
+            out = det(batch)
         opt.zero_grad(set_to_none=True)
         out["total"].backward()
         opt.step()
         return float(out["total"])
 
+    t = time.perf_counter()
     step()
-    times = []
+    times = [time.perf_counter() - t] if args.repeat == 0 else []  # 0: the warm-up step alone
     for _ in range(args.repeat):
         t = time.perf_counter()
         loss = step()
         times.append(time.perf_counter() - t)
-    vx = loaded.preset.model.voxel
     return {
         "bench": "preset_train_step",
         "preset": args.preset,
+        "overrides": args.set,
         "point_range": list(vx.point_range),
         "voxel_size": list(vx.voxel_size),
         "image_branch": not args.lidar_only,
+        "part": "bev+rpn (random BEV input)" if args.dense_only else "whole detector",
+        "bev_input": [bev_in, *bev_hw],
         "cameras": 0 if batch.cameras is None else int(batch.cameras.valid.sum()),
         "image_input": None if batch.cameras is None else list(batch.cameras.images.shape[-2:]),
         "points": int(batch.points.shape[0]),
@@ -101,6 +117,7 @@ def measure(args) -> dict:
         "batch": 1,
         "dtype": "float32",
         "step_s_best": round(min(times), 2),
+        "timed": "first step (warm-up)" if args.repeat == 0 else f"best of {args.repeat}",
         "repeat": args.repeat,
         "loss": round(loss, 4),
         "peak_mem_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -113,7 +130,9 @@ def main() -> None:
     ap.add_argument("--preset", default="av2,kitti,waymo")
     ap.add_argument("--range", default="", help="comma list of perception ranges (m)")
     ap.add_argument("--lidar-only", action="store_true")
+    ap.add_argument("--dense-only", action="store_true", help="only BEV backbone + RPN + loss")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], help="a preset override (repeatable)")
     ap.add_argument("--threads", default="1")
     ap.add_argument("--mem-limit-gb", type=float, default=16.0)
     ap.add_argument("--timeout", type=int, default=900)
@@ -130,6 +149,8 @@ def main() -> None:
             cmd = [sys.executable, __file__, "--child", "--preset", preset, "--range", r]
             cmd += ["--repeat", str(args.repeat), "--mem-limit-gb", str(args.mem_limit_gb)]
             cmd += ["--lidar-only"] if args.lidar_only else []
+            cmd += ["--dense-only"] if args.dense_only else []
+            cmd += [a for o in args.set for a in ("--set", o)]
             try:
                 p = subprocess.run(cmd, capture_output=True, text=True, env=env,
                                    timeout=args.timeout)  # fmt: skip

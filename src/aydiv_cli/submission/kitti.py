@@ -56,12 +56,12 @@ def read_calib(calib_dir: Path, index: str) -> KittiCalib:
 def frame_lines(boxes: BoxTable, calib: KittiCalib, cameras: FrameCameras, rows: np.ndarray) -> str:
     """The label text of one frame's boxes (`rows`: each box's camera row in `cameras`)."""
     location, hwl, ry = boxes_to_label_geometry(boxes.params, calib)
-    bbox = boxes.bbox2d
-    if bbox is None or np.isnan(bbox).any():
-        bbox = project_bbox2d(
-            boxes.params, cameras.K[rows], cameras.dist[rows], cameras.T_cam_from_ego[rows],
-            cameras.width[rows], cameras.height[rows],
-        )  # fmt: skip
+    bbox = project_bbox2d(
+        boxes.params, cameras.K[rows], cameras.dist[rows], cameras.T_cam_from_ego[rows],
+        cameras.width[rows], cameras.height[rows],
+    )  # fmt: skip
+    if boxes.bbox2d is not None:  # ground truth keeps its own 2D boxes
+        bbox = np.where(np.isnan(boxes.bbox2d), bbox, boxes.bbox2d)
     n = len(boxes)
     labels = KittiLabels(
         type=boxes.label,
@@ -93,6 +93,7 @@ def write_kitti(
     check_labels("kitti", boxes, classes)
     order = np.argsort(boxes.frame_id.astype(str), kind="stable")
     fids = boxes.frame_id[order].astype(str)
+    rows = cameras.rows_for(boxes.frame_id[order]) if len(boxes) else np.zeros(0, np.int64)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -101,8 +102,8 @@ def write_kitti(
             sel = boxes.select(order[lo:hi])
             text = ""
             if len(sel):
-                rows = cameras.rows_for(sel.frame_id)
-                text = frame_lines(sel, read_calib(calib_dir, index), cameras, rows)
+                calib = read_calib(calib_dir, index)
+                text = frame_lines(sel, calib, cameras, rows[lo:hi])
             (tmp / f"{index}.txt").write_text(text)
         if out.exists():
             shutil.rmtree(out)
