@@ -92,7 +92,7 @@ def measure(args) -> dict:
         return float(out["total"])
 
     t = time.perf_counter()
-    step()
+    loss = step()
     times = [time.perf_counter() - t] if args.repeat == 0 else []  # 0: the warm-up step alone
     for _ in range(args.repeat):
         t = time.perf_counter()

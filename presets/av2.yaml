@@ -8,17 +8,22 @@
 #                       categories set to the 26; anchors and GT sampling below cover all 26)
 #
 # Memory of one training step on a GPU (batch 4, fp16 autocast): the dense BEV at 200 m is the
-# risk. 400 m x 400 m at 0.1 m voxels is a 4000 x 4000 grid; the 3D CNN's stride 8 leaves a
-# 500 x 500 BEV (7.1x the Waymo preset's 188 x 188). The BEV backbone's activations are ~11
-# maps of 128-512 channels at 500 x 500 or 250 x 250 kept for backward, and the RPN predicts
-# 40 anchors per cell (20 classes x 2 rotations), 10 M anchors a frame, whose classification
-# map and focal loss dominate. Estimated by measuring the peak resident memory of a CPU
-# training step of this model (one frame, fp32) at 50, 75 and 100 m perception range and
-# fitting peak = a + b * area (benchmarks/bench_presets.py, results in
-# benchmarks/results/presets.jsonl); at 200 m that fit gives ~8 GB a frame in fp32, so ~32
-# GB at batch 4 before fp16 autocast halves the activations: it fits a 40 GB card at batch 4
-# (batch 32 = 8 cards x 4). Lower it with `--set model.voxel.point_range=[-150,-150,-2,150,
-# 150,4]` (the evaluator's 150 m) if a card is smaller.
+# risk. 400 m x 400 m at 0.1 m voxels is a 4000 x 4000 grid and the 3D CNN's stride 8 leaves
+# a 500 x 500 BEV (7.1x the Waymo preset's 188 x 188 area); 20 classes x 2 rotations put 40
+# anchors on every RPN cell, and the RPN's class map and focal loss (cells x 40 x 20) grow
+# with it. Measured on CPU (fp32, one frame, benchmarks/bench_presets.py --dense-only, peak
+# RSS; results/presets.jsonl): the BEV backbone + RPN + its loss take 1.71 GB at 50 m
+# (125 x 125 RPN cells) and 4.48 GB at 200 m with the first BEV block at stride 2 (250 x 250
+# cells), i.e. 0.79 GB fixed + 0.92 GB per 125^2 cells. So the Voxel R-CNN strides (RPN at
+# stride 8, 500 x 500 cells) would need ~15.6 GB a frame in fp32, ~60 GB at batch 4: it does
+# not fit 40 GB. This preset runs the BEV backbone's first block at stride 2 (layer_strides
+# [2, 2], RPN at stride 16, 0.8 m cells): ~3.7 GB a frame for the dense part, + ~0.8 GB for
+# the sparse 3D CNN and RoI head on a ~110 k-point sweep (whole step minus dense part at 50 m,
+# LiDAR only) + the image branch (seven 1024 x 775 images, ~5.6 MP; scaled from the waymo
+# preset's measured step, see the README's benchmark table), i.e. about 6-8 GB a frame in
+# fp32 and, with fp16 autocast (conv activations in half precision) at batch 4, about
+# 20-28 GB: it fits a 40 GB card at batch 4 (batch 32 = 8 cards x 4). For the paper's stride
+# 8 use --set model.bev.layer_strides=[1,2] on an 80 GB card at batch 2-3, or lower the range.
 description: Argoverse 2 sensor dataset with the AYDIV paper's settings (20 head classes, 200 m)
 dataset:
   name: av2
@@ -91,9 +96,9 @@ model:
     channels: [16, 32, 64, 64]
     blocks: [1, 2, 2, 2]
     out_channels: 128
-  bev:
+  bev:   # the first block at stride 2: the RPN at stride 16 (memory, see the top comment)
     layer_nums: [5, 5]
-    layer_strides: [1, 2]
+    layer_strides: [2, 2]
     num_filters: [128, 256]
     upsample_strides: [1, 2]
     num_upsample_filters: [256, 256]
