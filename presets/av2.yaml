@@ -19,11 +19,14 @@
 # not fit 40 GB. This preset runs the BEV backbone's first block at stride 2 (layer_strides
 # [2, 2], RPN at stride 16, 0.8 m cells): ~3.7 GB a frame for the dense part, + ~0.8 GB for
 # the sparse 3D CNN and RoI head on a ~110 k-point sweep (whole step minus dense part at 50 m,
-# LiDAR only) + the image branch (seven 1024 x 775 images, ~5.6 MP; scaled from the waymo
-# preset's measured step, see the README's benchmark table), i.e. about 6-8 GB a frame in
-# fp32 and, with fp16 autocast (conv activations in half precision) at batch 4, about
-# 20-28 GB: it fits a 40 GB card at batch 4 (batch 32 = 8 cards x 4). For the paper's stride
-# 8 use --set model.bev.layer_strides=[1,2] on an 80 GB card at batch 2-3, or lower the range.
+# LiDAR only). The image branch costs ~2.8 GB per megapixel of input (the waymo preset's
+# whole step, five 960 x 640 images, measured 11.6 GB, minus its LiDAR part), so the seven
+# ring cameras go in at 640 x 484 (2.2 MP; at half size, 1024 x 775, they alone would take
+# ~15 GB a frame): ~6 GB. A frame then costs ~11 GB in fp32, what the waymo preset's does;
+# at batch 4 with fp16 autocast (train.amp; activations stored in half precision) about
+# 4 x 11 / 2 + 0.4 GB weights and AdamW state + ~2 GB CUDA context and workspace = ~24 GB:
+# it fits a 40 GB card at batch 4 (batch 32 = 8 cards x 4); fp32 would need ~45 GB. For the
+# stride-8 RPN use --set model.bev.layer_strides=[1,2] (+12 GB a frame) on an 80 GB card.
 description: Argoverse 2 sensor dataset with the AYDIV paper's settings (20 head classes, 200 m)
 dataset:
   name: av2
@@ -157,7 +160,7 @@ model:
     nms_iou: 0.1
     max_detections: 500
   image:
-    size: [1024, 775]   # the 2048 x 1550 ring cameras at half size (ring_front_center 775 x 1024)
+    size: [640, 484]   # the 2048 x 1550 ring cameras at 0.31x (memory, see the top comment)
   image_backbone:
     name: gcfat
     config: {embed_dim: 64, depths: [2, 2, 6, 2], heads: 8, window: 7, attn_drop: 0.3}
