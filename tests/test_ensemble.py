@@ -107,3 +107,19 @@ def test_a_file_that_is_not_predictions_is_one_line_exit_1(tmp_path):
     a = write(tmp_path / "a.parquet", ROWS)
     r = invoke("--pred", a, "--pred", bad, "--out", tmp_path / "c.parquet")
     assert r.exit_code == 1 and str(bad) in r.stderr and not (tmp_path / "c.parquet").exists()
+
+
+@pytest.mark.parametrize(
+    "fmt, message",
+    [
+        ("av2", "class 'VEHICLE' is not an Argoverse 2"),
+        ("kitti", "results need the preset's calibration"),
+    ],
+)
+def test_submission_formats_refused_before_any_work(tmp_path, fmt, message):
+    a = write(tmp_path / "a.parquet", ROWS)
+    b = write(tmp_path / "b.parquet", ROWS)
+    out = tmp_path / "c.parquet"
+    r = invoke("--pred", a, "--pred", b, "--format", fmt, "--out", out)
+    assert r.exit_code == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()

@@ -145,7 +145,7 @@ def test_infer_tta_cli_reports_each_view(micro, tmp_path):
     r = CliRunner().invoke(app, ["infer", "--run", str(rd.path), "--cache-dir", str(cache),
                                  "--tta", "flip_y,rot:0.3927", "--merge", "nms", "--merge-iou",
                                  "0.5,CYCLIST=0.4", "--out", str(out), "--workers", "0",
-                                 "--format", "av2", "--json"])  # fmt: skip
+                                 "--format", "waymo", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.stderr[-3000:]
     doc = json.loads(r.stdout)
     assert [v["view"] for v in doc["tta"]["views"]] == ["identity", "flip_y", "rot:0.3927"]
@@ -154,7 +154,7 @@ def test_infer_tta_cli_reports_each_view(micro, tmp_path):
     assert len(table) == doc["boxes"] and meta["tta"] == "identity,flip_y,rot:0.3927"
     assert json.loads(meta["merge"]) == {"method": "nms", "iou": 0.5,
                                          "iou_per_class": {"CYCLIST": 0.4}}  # fmt: skip
-    assert out.with_suffix(".feather").is_file()
+    assert out.with_suffix(".bin").is_file()
     bad_out = tmp_path / "x.parquet"
     bad = CliRunner().invoke(app, ["infer", "--run", str(rd.path), "--cache-dir", str(cache),
                                    "--tta", "flip_q", "--out", str(bad_out)])  # fmt: skip

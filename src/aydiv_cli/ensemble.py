@@ -22,7 +22,14 @@ from aydiv_cli.boxfusion import MergeConfig, fuse_tables
 from aydiv_cli.errors import UsageError
 from aydiv_cli.predictions import BoxTable, read_predictions
 
-__all__ = ["Member", "check_members", "ensemble", "frame_meta_from_cache", "read_members"]
+__all__ = [
+    "Member",
+    "check_members",
+    "member_classes",
+    "ensemble",
+    "frame_meta_from_cache",
+    "read_members",
+]
 
 _SAME = ("dataset", "split", "classes")
 
@@ -51,6 +58,14 @@ def parse_weights(text: str | None, n: int) -> np.ndarray:
     if not (np.isfinite(w).all() and (w > 0).all()):
         raise UsageError(f"--weights {text!r}: every weight must be a finite number > 0")
     return w
+
+
+def member_classes(member: Member) -> list[str]:
+    """The classes a predictions file names (`aydiv.classes`), else the labels it holds."""
+    named = member.meta.get("classes")
+    if named:
+        return named.split(",")
+    return sorted({str(lb) for lb in member.table.label.tolist() if lb is not None})
 
 
 def check_members(members: list[Member]) -> None:

@@ -11,6 +11,7 @@ from rich.table import Table
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, command
 from aydiv_cli.cli.merge_opts import FormatOpt, MergeIouOpt, MergeOpt, merge_config
 from aydiv_cli.console import Output
+from aydiv_cli.errors import UsageError
 
 EXAMPLE = (
     "Example: aydiv ensemble --pred runs/a/predictions/val.parquet "
@@ -45,21 +46,33 @@ def ensemble(
     from aydiv_cli.boxfusion import MergeConfig
     from aydiv_cli.outputs import check_format, write_format
     from aydiv_cli.predictions import write_predictions
+    from aydiv_cli.submission import FrameInfo
 
     out = Output(json_mode)
-    check_format(fmt)
+    if fmt == "kitti":
+        raise UsageError(
+            "aydiv ensemble --format kitti: KITTI results need the preset's calibration; "
+            "write the ensemble as parquet and score it with aydiv eval --pred"
+        )
     cfg = merge_config(MergeConfig(), merge, merge_iou)
     w = E.parse_weights(weights, len(pred))
     members = E.read_members(pred)
+    classes = E.member_classes(members[0])
+    check_format(fmt, classes)
     import aydiv_cli.geometry  # noqa: F401  (imported before the merge is timed)
     import aydiv_cli.infer  # noqa: F401
 
     t0 = time.perf_counter()
     table, meta = E.ensemble(members, w, cfg)
     seconds = time.perf_counter() - t0
-    frame_meta = E.frame_meta_from_cache(cache_dir, meta, table) if fmt != "parquet" else {}
+    frames = None
+    if fmt != "parquet":
+        frames = FrameInfo(E.frame_meta_from_cache(cache_dir, meta, table))
     write_predictions(out_file, table, meta)
-    written = {"predictions": str(out_file), **write_format(fmt, out_file, table, frame_meta)}
+    written = {
+        "predictions": str(out_file),
+        **write_format(fmt, out_file, table, classes, frames),
+    }
     doc = {
         "inputs": [{"file": str(m.path), "boxes": len(m.table)} for m in members],
         "weights": w.tolist(),

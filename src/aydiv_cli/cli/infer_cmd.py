@@ -79,6 +79,12 @@ def infer(
     ] = None,
     merge: MergeOpt = None,
     merge_iou: MergeIouOpt = None,
+    source_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
+        ),
+    ] = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,
@@ -92,20 +98,27 @@ def infer(
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
     from aydiv_cli.infer import infer_run
     from aydiv_cli.outputs import check_format, write_format
+    from aydiv_cli.submission import frame_info
     from aydiv_cli.train import quiet_library_warnings
 
     quiet_library_warnings()
     set_threads(threads)
     out = Output(json_mode)
-    check_format(fmt)
     rundir = RunDir.open(run)
+    check_format(fmt, rundir.load_preset().preset.dataset.classes, source_dir)
     cfg = merge_config(rundir.load_preset().preset.infer.tta.merge, merge, merge_iou)
     done = infer_run(
         rundir, cache_dir, out, split, checkpoint, out_file, device, workers, batch_size, tta, cfg
     )
     rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
     checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
-    written = {"predictions": str(target), **write_format(fmt, target, res.table, res.frame_meta)}
+    frames = None
+    if fmt != "parquet":
+        frames = frame_info(fmt, res.frame_meta, cache, done.loaded, cache_split, source_dir)
+    written = {
+        "predictions": str(target),
+        **write_format(fmt, target, res.table, p.dataset.classes, frames),
+    }
     pictures = 0
     if viz is not None:
         pictures = _pictures(viz, viz_limit, cache, res, p, out)

@@ -13,8 +13,9 @@ FormatOpt = Annotated[
     str,
     typer.Option(
         "--format",
-        metavar="parquet|av2",
-        help="besides the predictions Parquet, av2: the Argoverse 2 submission feather beside it",
+        metavar="parquet|waymo|av2|kitti",
+        help="also write a leaderboard submission beside the predictions Parquet: waymo .bin "
+        "(Objects protobuf), av2 .feather, kitti folder of label_2-style .txt",
     ),
 ]
 MergeOpt = Annotated[
