@@ -2,7 +2,10 @@
 
 A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts (so it loads
 with `weights_only=True`: no pickled code). Writers go through a temporary name and a
-rename, so a crash never leaves a truncated `last.pt`.
+rename, so a crash never leaves a truncated `last.pt`. Each checkpoint carries the
+`content_sha256` of everything else it holds (`aydiv_cli.content_hash`), checked on load:
+a file whose bytes changed after it was written fails with one line instead of resuming
+from damaged weights. (Checkpoints written before this key existed load unchecked.)
 """
 
 from __future__ import annotations
@@ -17,12 +20,20 @@ import numpy as np
 import torch
 
 from aydiv_cli.atomic import atomic_path
+from aydiv_cli.content_hash import content_sha256
 from aydiv_cli.errors import DataError
+
+HASH_KEY = "content_sha256"
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    state = {**state, HASH_KEY: content_sha256(state)}
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+    except (OSError, RuntimeError) as e:  # torch's zip writer reports OSErrors as RuntimeError
+        why = e.strerror if isinstance(e, OSError) and e.strerror else str(e).splitlines()[0]
+        raise DataError(f"{path}: cannot write the checkpoint ({why})") from None
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict[str, Any]:
@@ -36,6 +47,14 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict[str, An
         raise DataError(f"{path}: not a loadable aydiv checkpoint ({first})") from None
     if not isinstance(state, dict):
         raise DataError(f"{path}: not an aydiv checkpoint (top level is not a dict)")
+    if HASH_KEY in state:
+        want = state.pop(HASH_KEY)
+        if content_sha256(state) != want:
+            raise DataError(
+                f"{path}: checkpoint content does not match the hash it was saved with (the "
+                "file changed or was damaged after it was written); use another checkpoint "
+                "(e.g. checkpoints/epoch-NNNN.pt) or train again"
+            )
     return state
 
 

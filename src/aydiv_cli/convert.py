@@ -7,8 +7,12 @@ unit's frames are deterministic the result equals an uninterrupted run. Units ru
 or in `workers` spawned processes, each writing its own shard atomically; the parent
 records finished shards in the manifest under its lock.
 
-Every frame passes `sanitize_frame`: non-finite points are dropped and counted (one
-warning naming the frame), non-finite boxes are a data error.
+Every frame passes `sanitize_frame` (`aydiv_cli.validate.check_frame`): non-finite points
+are dropped and counted (one warning naming the frame); a value that cannot be right (a
+non-rigid pose, a singular intrinsic, a box size <= 0, a point beyond `max_point_range`)
+fails the frame, or under `--on-error skip` drops it. A unit with anything skipped keeps
+the frames that converted but is recorded with `skipped` (file, reason) in the manifest, so
+a rerun converts it again (the file may have been repaired) instead of calling it done.
 """
 
 from __future__ import annotations
@@ -21,16 +25,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from aydiv_cli.cache import FrameCache, locked_manifest, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import run_units
+from aydiv_cli.cache.verify import damaged_units
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.frames import Frame
+from aydiv_cli.safe_names import path_component
 from aydiv_cli.source import OnError, SourceStage
+from aydiv_cli.validate import DEFAULT_MAX_POINT_RANGE, ValueProblem, check_frame
 
 UNLABELLED = "(unlabelled)"
 
@@ -57,17 +62,24 @@ class SplitSummary:
     units_skipped_complete: int = 0
     nonfinite_points: int = 0
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    skipped_units: dict[str, list[dict[str, str]]] = field(default_factory=dict)
+    units_planned: int = 0
+    units_this_run: list[str] = field(default_factory=list)
+    frames_new: int = 0
     seconds: float = 0.0
     complete: bool = False
 
     def add(self, r: UnitResult) -> None:
         self.units_done += 1
+        self.units_this_run.append(r.unit)
+        self.frames_new += r.record.get("frames", 0)
         self.nonfinite_points += r.nonfinite_points
         self.skipped.extend(r.skipped)
 
     def totals_from(self, manifest: Manifest) -> None:
         """Frames, points and boxes of the whole split, this run's shards and earlier ones."""
         self.complete = manifest.complete
+        self.skipped_units = manifest.skipped_units
         self.frames = manifest.num_frames
         self.points = sum(s.get("points", 0) for s in manifest.shards.values())
         self.boxes = Counter()
@@ -85,6 +97,7 @@ class SplitSummary:
             "units_already_complete": self.units_skipped_complete,
             "nonfinite_points_dropped": self.nonfinite_points,
             "skipped": [{"file": f, "reason": r} for f, r in self.skipped],
+            "skipped_units": self.skipped_units,
             "seconds": round(self.seconds, 3),
             "complete": self.complete,
         }
@@ -110,19 +123,9 @@ def source_identity(loaded: LoadedPreset, limit: int | None) -> dict[str, Any]:
     return {"source": ident, "source_hash": hashlib.sha256(blob).hexdigest()[:16]}
 
 
-def sanitize_frame(frame: Frame) -> tuple[Frame, int]:
-    """Drop non-finite points (returned count); reject non-finite or negative-size boxes."""
-    finite = np.isfinite(frame.points).all(axis=1)
-    dropped = int((~finite).sum())
-    if dropped:
-        frame.points = frame.points[finite]
-    b = frame.boxes
-    if len(b):
-        if not np.isfinite(b.params).all():
-            raise DataError(f"frame {frame.frame_id}: a box has a non-finite value")
-        if (b.params[:, 3:6] < 0).any():
-            raise DataError(f"frame {frame.frame_id}: a box has a negative size")
-    return frame, dropped
+def sanitize_frame(frame: Frame, max_point_range: float = DEFAULT_MAX_POINT_RANGE):
+    """(frame, non-finite points dropped); ValueProblem for a value that cannot be right."""
+    return frame, check_frame(frame, max_point_range)
 
 
 def make_source(
@@ -132,13 +135,24 @@ def make_source(
 
 
 def _convert_unit(
-    source: SourceStage, split: str, unit: str, limit: int | None, out_dir: Path, tick=None
+    source: SourceStage,
+    split: str,
+    unit: str,
+    limit: int | None,
+    out_dir: Path,
+    tick=None,
+    max_point_range: float = DEFAULT_MAX_POINT_RANGE,
 ) -> UnitResult:
     result = UnitResult(unit, {})
 
     def frames():
         for frame in source.frames(split, unit, limit=limit):
-            frame, dropped = sanitize_frame(frame)
+            try:
+                frame, dropped = sanitize_frame(frame, max_point_range)
+            except ValueProblem as e:
+                where = f"{source.name} {split} unit {unit} frame {frame.frame_id}"
+                source.problem(where, str(e))
+                continue
             if dropped:
                 result.nonfinite_points += dropped
                 result.warnings.append(
@@ -157,20 +171,24 @@ def _convert_unit(
     result.record.update(points=result.points, boxes=dict(sorted(result.boxes.items())))
     result.skipped = list(source.skipped)
     source.skipped.clear()
+    if result.skipped:  # not done: a rerun retries the unit (see Manifest.shard_ok)
+        result.record["skipped"] = [{"file": f, "reason": r} for f, r in result.skipped]
     return result
 
 
-def _unit_state(resolved: dict, source_dir, on_error, split: str, out_dir: str):
+def _unit_state(
+    resolved: dict, source_dir, on_error, split: str, out_dir: str, max_point_range: float
+):
     """Per process: a source stage built from the resolved preset, with where it writes."""
     from aydiv_cli.config.loader import load_resolved
 
     source = make_source(load_resolved(resolved, "preset"), source_dir, on_error)
-    return source, split, Path(out_dir)
+    return source, split, Path(out_dir), max_point_range
 
 
 def _unit_job(state, unit: str, tick) -> UnitResult:
-    source, split, out_dir = state
-    return _convert_unit(source, split, unit, None, out_dir, tick)
+    source, split, out_dir, max_point_range = state
+    return _convert_unit(source, split, unit, None, out_dir, tick, max_point_range)
 
 
 def convert_split(
@@ -184,6 +202,7 @@ def convert_split(
     limit: int | None = None,
     segments: list[str] | None = None,
     on_error: OnError = "fail",
+    max_point_range: float = DEFAULT_MAX_POINT_RANGE,
 ) -> SplitSummary:
     t0 = time.perf_counter()
     source = make_source(loaded, source_dir, on_error)
@@ -194,6 +213,8 @@ def convert_split(
     out_dir = split_dir(cache_dir, loaded.preset.dataset.name, split)
     summary = SplitSummary(split, str(out_dir))
     units = source.units(split)
+    for u in units:  # unit names become shard file names
+        path_component(u.name, f"{source.name} work unit of split {split!r}", source.source_dir)
     source_order = [u.name for u in units]
     if segments:
         wanted = set(segments)
@@ -210,6 +231,7 @@ def convert_split(
             left -= u.frames if u.frames is not None else left
         units = capped
     planned = [u.name for u in units]  # the whole split, whichever machine converts it
+    summary.units_planned = len(planned)
     i, n = shard
     units = units[i::n]
 
@@ -225,6 +247,8 @@ def convert_split(
     }
     with locked_manifest(out_dir, init) as manifest:
         todo = [u for u in units if not manifest.shard_ok(u.name)]
+    damaged = damaged_units(manifest, [u.name for u in units if u not in todo])
+    todo = [u for u in units if u in todo or u.name in damaged]  # rebuilt, in source order
     summary.units_skipped_complete = len(units) - len(todo)
 
     def record(result: UnitResult) -> None:
@@ -242,11 +266,13 @@ def convert_split(
         if limit is not None:  # the cap runs through the units in order, one at a time
             left = limit
             for u in todo:
-                result = _convert_unit(source, split, u.name, left, out_dir, bar.advance)
+                result = _convert_unit(
+                    source, split, u.name, left, out_dir, bar.advance, max_point_range
+                )
                 record(result)
                 left -= result.record["frames"]
         else:
-            state = (loaded.resolved, source_dir, on_error, split, str(out_dir))
+            state = (loaded.resolved, source_dir, on_error, split, str(out_dir), max_point_range)
             names = [u.name for u in todo]
             run_units(names, _unit_job, _unit_state, state, workers, bar, record)
     with locked_manifest(out_dir, init) as manifest:

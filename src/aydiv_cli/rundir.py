@@ -73,6 +73,6 @@ class RunDir:
     def load_preset(self) -> LoadedPreset:
         try:
             data = yaml.safe_load(self.preset_file.read_text())
-        except (OSError, yaml.YAMLError) as e:
+        except (OSError, ValueError, yaml.YAMLError) as e:  # ValueError: not UTF-8
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
         return load_resolved(data, str(self.preset_file))

@@ -15,7 +15,6 @@ Boxes are in the ego frame (DESIGN §3). Drawing loops only over classes and tex
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import cv2
@@ -26,6 +25,7 @@ from aydiv_cli.atomic import write_bytes
 from aydiv_cli.frames import CameraImage
 from aydiv_cli.geometry.boxes import bev_corners, box_corners
 from aydiv_cli.geometry.camera import project_points
+from aydiv_cli.safe_names import file_stem
 
 GT_COLOUR = (60, 200, 60)  # BGR
 CLASS_COLOURS = [(40, 90, 255), (255, 160, 30), (230, 60, 230), (0, 220, 255), (255, 80, 80)]
@@ -39,7 +39,7 @@ def class_colour(index: int) -> tuple[int, int, int]:
 
 
 def safe_name(frame_id: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", frame_id).strip("_") or "frame"
+    return file_stem(frame_id)
 
 
 class BevCanvas:

@@ -42,6 +42,7 @@ from pydantic import Field
 from aydiv_cli.errors import UsageError
 from aydiv_cli.frames import BASE_POINT_FEATURES, Boxes, CameraImage, Frame
 from aydiv_cli.registry import StageConfig
+from aydiv_cli.safe_names import path_component
 from aydiv_cli.source import SourceStage, WorkUnit
 from aydiv_cli.sources.common import (
     BadFile,
@@ -108,6 +109,7 @@ class KittiSource(SourceStage):
         for file in sorted(sets.glob("*.txt")) if sets.is_dir() else ():
             if file.stem in FOLDERS:
                 continue
+            path_component(file.stem, "split name", file)
             folder = "testing" if file.stem in self.config.testing_split_files else "training"
             out[file.stem] = (folder, file)
         return out
@@ -126,9 +128,10 @@ class KittiSource(SourceStage):
             stems = (p.stem for p in (self.source_dir / folder / "velodyne").glob("*.bin"))
             return folder, sorted(stems)
         try:
-            return folder, sorted({s.strip() for s in listing.read_text().split() if s.strip()})
+            entries = {s.strip() for s in listing.read_text().split() if s.strip()}
         except (OSError, UnicodeDecodeError) as e:
             raise BadFile(listing, f"cannot read the index list ({e})") from None
+        return folder, sorted(path_component(s, "frame index", listing) for s in entries)
 
     def _plan(self, split: str) -> dict[str, tuple[WorkUnit, str, list[str]]]:
         """unit name -> (unit, folder, indices), computed once per split."""
@@ -202,7 +205,9 @@ class KittiSource(SourceStage):
             labels.type,
             count_points(points, params),
             difficulty(labels.bbox, labels.occluded, labels.truncated),
-            np.char.add(f"{index}_", np.char.zfill(np.arange(n).astype(str), 2)).astype(object),
+            np.char.add(f"{index}_", np.char.zfill(np.arange(n).astype(str), 2)).astype(object)
+            if n
+            else np.zeros(0, object),  # zfill fails on an empty array (no labels is valid)
             truncation=labels.truncated,
             occlusion=labels.occluded,
             alpha=labels.alpha,

@@ -143,6 +143,8 @@ def load_matrix(ref: str) -> tuple[Matrix, Path]:
         data = yaml.safe_load(text)
     except OSError as e:
         raise UsageError(f"{path}: cannot read the matrix ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise UsageError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
     except yaml.YAMLError as e:
         raise loader.yaml_problem(path, e) from None
     if not isinstance(data, dict):

@@ -3,7 +3,9 @@
 Layout: `<cache>/<dataset>/<split>/frames-<shard>.parquet` + `manifest.json`. The manifest
 holds the schema version, the producing stage and its config, the preset name and hash,
 the list of work units (shards) the split must have, and per finished shard its frame
-count, byte size and sha256. A shard appears in `shards` only after its file was renamed
+count, byte size and sha256, and for a unit converted under `--on-error skip` with problems
+the `skipped` files and reasons (such a unit is retried by the next conversion). A shard
+appears in `shards` only after its file was renamed
 into place; `state` is `complete` once every expected unit has a shard. Updates take an
 exclusive lock on `manifest.lock`, so parallel workers and several machines sharing a
 filesystem (`--shard i/n`) can fill one split.
@@ -61,10 +63,16 @@ class Manifest:
     def num_frames(self) -> int:
         return sum(s["frames"] for s in self.shards.values())
 
+    @property
+    def skipped_units(self) -> dict[str, list[dict[str, str]]]:
+        """Units converted with something skipped (`--on-error skip`): their (file, reason)s."""
+        return {u: rec["skipped"] for u, rec in self.shards.items() if rec.get("skipped")}
+
     def shard_ok(self, unit: str) -> bool:
-        """The unit is recorded and its file is present with the recorded size."""
+        """The unit is recorded, nothing of it was skipped, and its file is present with the
+        recorded size."""
         rec = self.shards.get(unit)
-        if rec is None:
+        if rec is None or rec.get("skipped"):
             return False
         path = self.path.parent / rec["file"]
         return path.exists() and path.stat().st_size == rec["bytes"]
@@ -79,7 +87,7 @@ class Manifest:
             data = json.loads(path.read_text())
         except FileNotFoundError:
             raise
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, ValueError) as e:  # JSONDecodeError, UnicodeDecodeError
             raise DataError(f"{path}: unreadable cache manifest ({e})") from None
         if not isinstance(data, dict):
             raise DataError(f"{path}: cache manifest is not a JSON object")

@@ -17,11 +17,14 @@ import pyarrow.parquet as pq
 
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.schema import point_features_of, table_to_frames
+from aydiv_cli.cache.verify import frame_rebuild_command, verify_shards
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import Frame
+from aydiv_cli.safe_names import path_component
 
 
 def split_dir(cache_dir: str | os.PathLike, dataset: str, split: str) -> Path:
+    dataset, split = path_component(dataset, "dataset name"), path_component(split, "split")
     return Path(cache_dir) / dataset / split
 
 
@@ -65,6 +68,7 @@ class FrameCache:
                 f"{len(self.manifest.units)} shards done, e.g. {missing[:3]} missing); "
                 "run the same `aydiv convert` again to finish it"
             )
+        verify_shards(self.manifest, frame_rebuild_command(self.manifest))
         self._files = ShardFiles()
         locs = []  # (file index, row group, row within group)
         ids: list[str] = []

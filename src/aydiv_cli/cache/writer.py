@@ -18,6 +18,7 @@ from aydiv_cli.atomic import atomic_path
 from aydiv_cli.cache.manifest import sha256_file, shard_file
 from aydiv_cli.cache.schema import frame_schema, frames_to_batch
 from aydiv_cli.frames import Frame
+from aydiv_cli.safe_names import inside, path_component
 
 ROW_GROUP_FRAMES = 1  # random access (training) reads exactly the frame it asks for
 
@@ -30,7 +31,7 @@ def write_shard(
     row_group_frames: int = ROW_GROUP_FRAMES,
 ) -> dict[str, Any]:
     """Write `frames` as shard `unit`; return its manifest record (file, frames, bytes, sha256)."""
-    final = Path(split_dir) / shard_file(unit)
+    final = inside(split_dir, Path(split_dir) / shard_file(path_component(unit, "work unit")))
     schema = frame_schema(point_features)
     count = 0
     # No dictionary encoding: float point clouds and image bytes never repeat, and the

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import typer
 
 from aydiv_cli import __version__
@@ -34,8 +36,21 @@ def _root(
         is_eager=True,
         help="print the version and exit",
     ),
+    verify: str | None = typer.Option(
+        None,
+        "--verify",
+        metavar="full|fast|off",
+        help="check cache shards against their sha256: full (every first open), fast "
+        "(default: once, then while unchanged), off (env AYDIV_VERIFY)",
+    ),
 ) -> None:
     """LiDAR + camera 3D object detection with the AYDIV architecture."""
+    if verify is not None:
+        from aydiv_cli.cache.verify import MODES, VERIFY_ENV
+
+        if verify not in MODES:
+            raise typer.BadParameter(f"expected one of {', '.join(MODES)}", param_hint="--verify")
+        os.environ[VERIFY_ENV] = verify  # so worker processes and torchrun ranks see it
 
 
 def _register() -> None:
@@ -64,4 +79,12 @@ _register()
 
 
 def main() -> None:
-    app(prog_name="aydiv")
+    try:
+        app(prog_name="aydiv")
+    except Exception as err:  # raised outside a command body (start-up, a callback)
+        from aydiv_cli.cli.common import DEBUG_ENV, report_error, unexpected
+
+        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            raise
+        report_error(unexpected(err))
+        raise SystemExit(1) from None

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.markup import escape
+from typer.exceptions import TyperException
 
 from aydiv_cli.console import stderr
 from aydiv_cli.errors import AydivError
@@ -65,6 +67,20 @@ JsonOpt = Annotated[
 ]
 
 
+DEBUG_ENV = "AYDIV_DEBUG"
+
+
+def unexpected(err: BaseException) -> AydivError:
+    """One line for an exception nobody anticipated (a bug, or a failure not yet named)."""
+    text = str(err).strip().splitlines()
+    first = f"{text[0][:300]}" if text else "(no message)"
+    where = f"{err.filename}: " if isinstance(err, OSError) and err.filename else ""
+    return AydivError(
+        f"{where}unexpected {type(err).__name__}: {first} "
+        f"(run with {DEBUG_ENV}=1 for the traceback)"
+    )
+
+
 def report_error(err: AydivError) -> None:
     for line in str(err).splitlines() or [type(err).__name__]:
         stderr.print(f"[red]aydiv: error:[/red] {escape(line)}", highlight=False, soft_wrap=True)
@@ -87,5 +103,12 @@ def command(fn):
         except KeyboardInterrupt:
             stderr.print("aydiv: interrupted")
             raise typer.Exit(130) from None
+        except Exception as err:
+            if isinstance(err, typer.Exit | typer.Abort | TyperException):
+                raise  # typer's own usage errors and exits
+            if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+                raise
+            report_error(unexpected(err))
+            raise typer.Exit(1) from None
 
     return wrapper

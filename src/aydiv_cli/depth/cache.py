@@ -35,6 +35,7 @@ import pyarrow.parquet as pq
 from aydiv_cli.atomic import atomic_path
 from aydiv_cli.cache.manifest import Manifest, sha256_file
 from aydiv_cli.cache.reader import ShardFiles, split_dir
+from aydiv_cli.cache.verify import verify_shards
 from aydiv_cli.depthmap import decode_depth_png
 from aydiv_cli.errors import DataError
 
@@ -134,6 +135,7 @@ class DepthCache:
                 f"{self.path}: depth cache is incomplete ({len(self.manifest.shards)} of "
                 f"{len(self.manifest.units)} shards); run the same `aydiv depth` again"
             )
+        verify_shards(self.manifest, "delete {file} and rerun the `aydiv depth` that built it")
         self.identity: dict[str, Any] = data["identity"]
         self.method: str = self.identity["method"]["name"]
         self._files = ShardFiles()

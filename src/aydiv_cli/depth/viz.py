@@ -9,13 +9,13 @@ range gets more colours; black = no depth.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from aydiv_cli.atomic import write_bytes
+from aydiv_cli.safe_names import file_stem
 
 COLORMAP = getattr(cv2, "COLORMAP_TURBO", cv2.COLORMAP_JET)
 
@@ -75,7 +75,7 @@ def depth_picture(
 
 
 def picture_path(viz_dir: Path, frame_id: str, camera: str, method: str) -> Path:
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{frame_id}_{camera}")
+    safe = file_stem(f"{frame_id}_{camera}")
     return Path(viz_dir) / f"{safe}_{method}.png"
 
 

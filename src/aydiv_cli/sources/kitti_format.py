@@ -24,12 +24,18 @@ import numpy as np
 
 from aydiv_cli.frames import wrap_angle
 from aydiv_cli.sources.common import BadFile
+from aydiv_cli.validate import ValueProblem, finite, invertible
 
 CALIB_KEYS = {"R0_rect": ("R0_rect", "R_rect"), "Tr_velo_to_cam": ("Tr_velo_to_cam", "Tr_velo_cam")}
 DONT_CARE = "DontCare"
 # (min bbox height px, max occlusion, max truncation) of easy, moderate, hard.
 DIFFICULTY_LEVELS = ((40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50))
 NO_DIFFICULTY = 3
+#: the numeric fields of a label_2 line, after the type
+LABEL_FIELDS = (
+    "truncated", "occluded", "alpha", "bbox_left", "bbox_top", "bbox_right", "bbox_bottom",
+    "height", "width", "length", "x", "y", "z", "rotation_y",
+)  # fmt: skip
 
 
 def pad4(m: np.ndarray) -> np.ndarray:
@@ -87,12 +93,22 @@ def parse_calib(text: str, path: str | Path) -> KittiCalib:
 
     P = {i: get(f"P{i}", 12).reshape(3, 4) for i in range(4) if f"P{i}" in values}
     known = {f"P{i}" for i in range(4)} | {a for v in CALIB_KEYS.values() for a in v}
-    return KittiCalib(
+    calib = KittiCalib(
         P=P,
         R0=get("R0_rect", 9).reshape(3, 3),
         Tr_velo_to_cam=get("Tr_velo_to_cam", 12).reshape(3, 4),
         extra={k: v for k, v in values.items() if k not in known},
     )
+    try:  # the values every box and projection goes through
+        for i, m in P.items():
+            finite(m, f"P{i}")
+            invertible(m[:, :3], f"P{i} (its 3x3 intrinsic part)")
+        invertible(calib.R0, "R0_rect")
+        invertible(calib.Tr_velo_to_cam[:, :3], "Tr_velo_to_cam")
+        finite(calib.Tr_velo_to_cam, "Tr_velo_to_cam")
+    except ValueProblem as e:
+        raise BadFile(path, str(e)) from None
+    return calib
 
 
 def format_calib(calib: KittiCalib) -> str:
@@ -146,6 +162,16 @@ def parse_labels(text: str, path: str | Path) -> KittiLabels:
         nums = rows[:, 1:15].astype(np.float64)
     except ValueError:
         raise BadFile(path, "a numeric field is not a number") from None
+    objects = rows[:, 0] != DONT_CARE  # DontCare rows carry -1 / -1000 placeholders
+    bad = ~np.isfinite(nums) & objects[:, None]
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise BadFile(path, f"line {row + 1}: field {LABEL_FIELDS[col]!r} is {nums[row, col]}")
+    small = (nums[:, 7:10] <= 0) & objects[:, None]
+    if small.any():
+        row, col = np.argwhere(small)[0]
+        value = nums[row, 7 + col]
+        raise BadFile(path, f"line {row + 1}: field {LABEL_FIELDS[7 + col]!r} is {value}, not > 0")
     return KittiLabels(
         type=rows[:, 0].astype(str).astype(object),
         truncated=nums[:, 0],

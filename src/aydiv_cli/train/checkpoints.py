@@ -25,6 +25,7 @@ import torch
 
 from aydiv_cli.checkpoint import load_checkpoint
 from aydiv_cli.errors import DataError
+from aydiv_cli.train.checkpoint_fields import check_fields
 
 FORMAT = "aydiv.train/1"
 
@@ -102,13 +103,14 @@ def load_model_state(model: torch.nn.Module, ckpt: dict[str, Any], path, preset,
     model.load_state_dict(state)
 
 
-def read(path: str | os.PathLike) -> dict[str, Any]:
+def read(path: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
     ckpt = load_checkpoint(path)
     if ckpt.get("format") != FORMAT:
         raise DataError(
             f"{path}: not an aydiv training checkpoint (format {ckpt.get('format')!r}, "
             f"expected {FORMAT!r})"
         )
+    check_fields(ckpt, path, resume)
     return ckpt
 
 

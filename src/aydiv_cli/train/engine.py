@@ -328,7 +328,7 @@ class Trainer:
 
     def _restore(self) -> None:
         path = self.run_dir.last_checkpoint
-        ckpt = C.read(path)
+        ckpt = C.read(path, resume=True)
         C.load_model_state(self.module, ckpt, path, self.loaded.preset, self.loaded.preset.model)
         try:
             self.optimizer.load_state_dict(ckpt["optimizer"])
