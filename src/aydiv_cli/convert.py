@@ -28,7 +28,7 @@ from typing import Any
 from aydiv_cli.cache import FrameCache, locked_manifest, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import run_units
-from aydiv_cli.cache.verify import damaged_units
+from aydiv_cli.cache.verify import ShardChecksumError, damaged_units
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError, UsageError
@@ -288,6 +288,8 @@ def ensure_split(
     path = split_dir(cache_dir, loaded.preset.dataset.name, split)
     try:
         return FrameCache(path)
+    except ShardChecksumError:
+        raise  # a damaged cache is not a missing one: say so, with its rebuild command
     except DataError:
         if loaded.preset.source.stage_class("source").needs_source_dir:
             ref = preset_ref or loaded.preset.name

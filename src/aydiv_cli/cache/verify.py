@@ -32,6 +32,10 @@ STAMPS = ".verified.json"
 _seen: set[tuple] = set()  # (path, sha256, stat) verified by this process
 
 
+class ShardChecksumError(DataError):
+    """A shard whose bytes no longer match its manifest's sha256 (exit 1)."""
+
+
 def verify_mode() -> str:
     mode = os.environ.get(VERIFY_ENV, "fast").strip().lower() or "fast"
     if mode not in MODES:
@@ -98,7 +102,7 @@ def verify_shards(manifest: Manifest, rebuild: str, mode: str | None = None) -> 
         for unit, rec in manifest.shards.items():
             if not shard_intact(directory, rec, mode, stamps):
                 file = directory / rec["file"]
-                raise DataError(
+                raise ShardChecksumError(
                     f"{file}: checksum mismatch, the shard changed on disk after it was "
                     f"written (its manifest records sha256 {rec['sha256'][:16]}...); rebuild "
                     f"it with: {rebuild.format(unit=unit, file=file)}"

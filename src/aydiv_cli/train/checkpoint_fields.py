@@ -33,7 +33,7 @@ OPTIONAL: dict[str, tuple[str, Any]] = {
     "skipped": ("a whole number >= 0", _count),
     "val_pending": ("true or false", lambda v: isinstance(v, bool)),
     "best": (
-        "null or a dict with name, value, epoch",
+        "null or a dict with name and value",
         lambda v: v is None or (isinstance(v, dict) and {"name", "value"} <= set(v)),
     ),
     "rng": (
