@@ -176,7 +176,7 @@ def test_disk_full_on_checkpoint_save_names_the_file_and_loses_nothing(
 def test_a_preset_that_is_not_utf8_is_one_line(tmp_path):
     bad = tmp_path / "latin1.yaml"
     bad.write_bytes("description: caf\xe9\n".encode("latin-1"))
-    line = error_line(invoke("presets", "show", bad), 2)
+    line = error_line(invoke("convert", "--preset", bad), 2)
     assert line.endswith(f"{bad}: not a UTF-8 text file (byte 15)")
 
 
