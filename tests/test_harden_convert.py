@@ -7,6 +7,9 @@ import json
 import shutil
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.feather as feather
 import pytest
 from typer.testing import CliRunner
 
@@ -236,3 +239,21 @@ def test_check_frame_values():
     f.points[0, :3] = 300
     with pytest.raises(ValueProblem, match="520 m from the sensor, beyond the 500 m"):
         check_frame(f, max_point_range=500)
+
+
+def test_a_mistyped_parquet_column_is_one_line(tmp_path):
+    from aydiv_cli.sources.writers import write_av2_log
+    from aydiv_cli.sources.writers.scenes import av2_cameras
+
+    log = write_av2_log(tmp_path / "av2" / "val", "log-a", synth_frames(1, av2_cameras(), seed=5))
+    path = log / "annotations.feather"
+    table = feather.read_table(path)
+    i = table.schema.get_field_index("length_m")
+    table = table.set_column(i, "length_m", pc.cast(table.column("length_m"), pa.string()))
+    feather.write_feather(table, path)
+    r = CliRunner().invoke(
+        app, ["convert", "--preset", "av2", "--source-dir", tmp_path / "av2", "--cache-dir",
+              tmp_path / "c"]
+    )  # fmt: skip
+    assert r.exit_code == 1
+    assert error_line(r).endswith(f"{path}: column 'length_m' holds string, not numbers")

@@ -22,7 +22,7 @@ import pyarrow.feather as feather
 import torch
 
 from aydiv_cli.geometry.transforms import quaternion_to_matrix
-from aydiv_cli.sources.common import BadFile, require_columns
+from aydiv_cli.sources.common import BadFile, require_columns, require_numeric
 
 RING_CAMERAS = (
     "ring_front_center",
@@ -55,6 +55,7 @@ CATEGORIES = (
     "STROLLER", "TRAFFIC_LIGHT_TRAILER", "TRUCK", "TRUCK_CAB", "VEHICULAR_TRAILER", "WHEELCHAIR",
     "WHEELED_DEVICE", "WHEELED_RIDER",
 )  # fmt: skip
+STRING_COLUMNS = ("sensor_name", "track_uuid", "category")  # every other column holds numbers
 NOT_EVALUATED = ("ANIMAL", "OFFICIAL_SIGNALER", "RAILED_VEHICLE", "TRAFFIC_LIGHT_TRAILER")
 
 
@@ -67,6 +68,7 @@ def read_feather(path: Path, required=()) -> pa.Table:
     except (pa.ArrowException, OSError, ValueError) as e:
         raise BadFile(path, f"corrupt feather file ({type(e).__name__}: {e})") from None
     require_columns(table, required, path)
+    require_numeric(table, [c for c in required if c not in STRING_COLUMNS], path)
     return table
 
 

@@ -102,6 +102,16 @@ def require_columns(table: pa.Table | pa.Schema, names: Sequence[str], path) -> 
             raise BadFile(path, f"missing column {name!r}")
 
 
+def require_numeric(table: pa.Table | pa.Schema, names: Sequence[str], path) -> None:
+    """BadFile naming the first of `names` whose column does not hold numbers (a mistyped
+    column would otherwise fail deep inside a conversion)."""
+    schema = table if isinstance(table, pa.Schema) else table.schema
+    for name in names:
+        t = schema.field(name).type
+        if not (pa.types.is_integer(t) or pa.types.is_floating(t)):
+            raise BadFile(path, f"column {name!r} holds {t}, not numbers")
+
+
 def chunk_units(items: Sequence[str], per_unit: int) -> list[tuple[WorkUnit, list[str]]]:
     """Consecutive chunks of `per_unit` items, each named '<first>-<last>'."""
     out = []
