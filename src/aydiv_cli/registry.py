@@ -67,12 +67,12 @@ class StageEntry:
                 f"failed to import: {type(e).__name__}: {e}"
             ) from e
         if not (isinstance(cls, type) and issubclass(cls, Stage)):
-            raise UsageError(
+            raise StageLoadError(
                 f"entry point {self.entry_point.name!r} ({self.entry_point.value}) from "
                 f"{self.origin} is not an aydiv Stage class"
             )
-        if (cls.kind, cls.name) != (self.kind, self.name):
-            raise UsageError(
+        if (getattr(cls, "kind", None), getattr(cls, "name", None)) != (self.kind, self.name):
+            raise StageLoadError(
                 f"entry point {self.entry_point.name!r} from {self.origin} points at a stage "
                 f"that calls itself {cls.kind}.{cls.name}"
             )
@@ -80,6 +80,9 @@ class StageEntry:
 
 
 _entries: dict[tuple[str, str], StageEntry] | None = None
+#: entry points that cannot be stages at all (a name that is not <kind>.<name>): listed by
+#: `aydiv stages list` with the reason, ignored by everything else
+_broken: list[dict[str, str]] = []
 
 
 def refresh() -> None:
@@ -88,10 +91,17 @@ def refresh() -> None:
     _entries = None
 
 
+def broken() -> list[dict[str, str]]:
+    """Malformed entry points of the group: name, value, origin and why."""
+    _discover()
+    return list(_broken)
+
+
 def _discover() -> dict[tuple[str, str], StageEntry]:
     global _entries
     if _entries is None:
         found: dict[tuple[str, str], StageEntry] = {}
+        _broken.clear()
         for dist in md.distributions():
             eps = [ep for ep in dist.entry_points if ep.group == ENTRY_POINT_GROUP]
             if not eps:
@@ -100,9 +110,11 @@ def _discover() -> dict[tuple[str, str], StageEntry]:
             for ep in eps:
                 kind, sep, name = ep.name.partition(".")
                 if not sep or not kind or not name:
-                    raise UsageError(
-                        f"entry point {ep.name!r} from {origin} must be named <kind>.<name>"
+                    why = f"entry point {ep.name!r} from {origin} must be named <kind>.<name>"
+                    _broken.append(
+                        {"name": ep.name, "class": ep.value, "origin": origin, "error": why}
                     )
+                    continue
                 # The first distribution on sys.path wins, as importlib does for modules.
                 found.setdefault((kind, name), StageEntry(kind, name, origin, ep))
         _entries = found

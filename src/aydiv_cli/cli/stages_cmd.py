@@ -42,14 +42,20 @@ def list_stages(
         }
         try:
             cls = entry.load()
-        except registry.StageLoadError as e:
+            fields = registry.config_fields(cls)
+        except Exception as e:  # a broken plugin is listed as broken, never fatal here
+            if not isinstance(e, registry.StageLoadError):
+                e = registry.StageLoadError(
+                    f"stage {entry.kind}.{entry.name} from {entry.origin}: {type(e).__name__}: {e}"
+                )
             row.update(summary="", config=[], error=str(e))
         else:
             doc = (cls.__doc__ or "").strip()
-            row.update(
-                summary=doc.splitlines()[0] if doc else "", config=registry.config_fields(cls)
-            )
+            row.update(summary=doc.splitlines()[0] if doc else "", config=fields)
         rows.append(row)
+    if kind is None:
+        for b in registry.broken():
+            rows.append({"kind": "?", "summary": "", "config": [], **b})
     if json_mode:
         out.result({"stages": rows})
         return
