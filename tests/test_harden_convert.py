@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.feather as feather
+import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
@@ -257,3 +258,21 @@ def test_a_mistyped_parquet_column_is_one_line(tmp_path):
     )  # fmt: skip
     assert r.exit_code == 1
     assert error_line(r).endswith(f"{path}: column 'length_m' holds string, not numbers")
+
+
+def test_a_mistyped_waymo_column_is_one_line(tmp_path):
+    from aydiv_cli.sources.writers import default_lasers, write_waymo_segment
+
+    small = default_lasers(top_shape=(16, 128), short_shape=(8, 16))
+    write_waymo_segment(tmp_path / "w" / "training", "seg", synth_frames(1, [], seed=1), small)
+    path = tmp_path / "w" / "training" / "lidar_box" / "seg.parquet"
+    table = pq.read_table(path)
+    name = "[LiDARBoxComponent].box.size.x"
+    i = table.schema.get_field_index(name)
+    pq.write_table(table.set_column(i, name, pc.cast(table.column(name), pa.string())), path)
+    r = CliRunner().invoke(
+        app, ["convert", "--preset", "waymo", "--source-dir", tmp_path / "w", "--cache-dir",
+              tmp_path / "c", "--set", "source.config.cameras=[]"]
+    )  # fmt: skip
+    assert r.exit_code == 1
+    assert error_line(r).endswith(f"{path}: column {name!r} holds string, not numbers")

@@ -58,6 +58,7 @@ from aydiv_cli.sources.common import (
     image_size,
     map_labels,
     require_columns,
+    require_numeric,
 )
 from aydiv_cli.sources.parquet_stream import (
     BATCH_BYTES,
@@ -91,6 +92,7 @@ from aydiv_cli.sources.waymo_format import (
     KEY_OBJECT,
     KEY_TS,
     LASER_NAMES,
+    TEXT_COLUMNS,
     TOP,
     VEHICLE_POSE,
     camera_to_opencv,
@@ -282,6 +284,9 @@ class WaymoSource(FolderSplits, SourceStage):
                 paths["camera_image"], [KEY_CAMERA, CAMERA_IMAGE], KEY_TS, [CAMERA_POSE]
             )
             cameras = _camera_calibration(paths["camera_calibration"])
+        for f in streams.values():
+            numbers = [c for c in f.columns if c not in TEXT_COLUMNS]
+            require_numeric(f.pf.schema_arrow, numbers, f.path)
         frames = np.unique(streams["lidar"].keys())
         return _Segment(
             unit,
@@ -464,7 +469,9 @@ def _read_small(path: Path, columns: list[str], optional=()) -> pa.Table:
     try:
         schema = pq.read_schema(path)
         require_columns(schema, columns, path)
-        return pq.read_table(path, columns=[*columns, *(c for c in optional if c in schema.names)])
+        names = [*columns, *(c for c in optional if c in schema.names)]
+        require_numeric(schema, [c for c in names if c not in TEXT_COLUMNS], path)
+        return pq.read_table(path, columns=names)
     except (OSError, pa.ArrowException) as e:
         raise BadFile(path, f"corrupt parquet file ({type(e).__name__}: {e})") from None
 

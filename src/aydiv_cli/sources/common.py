@@ -106,9 +106,15 @@ def require_numeric(table: pa.Table | pa.Schema, names: Sequence[str], path) -> 
     """BadFile naming the first of `names` whose column does not hold numbers (a mistyped
     column would otherwise fail deep inside a conversion)."""
     schema = table if isinstance(table, pa.Schema) else table.schema
+
+    def numeric(t) -> bool:  # numbers, or lists of numbers (a transform, a range image)
+        if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+            return numeric(t.value_type)
+        return pa.types.is_integer(t) or pa.types.is_floating(t)
+
     for name in names:
         t = schema.field(name).type
-        if not (pa.types.is_integer(t) or pa.types.is_floating(t)):
+        if not numeric(t):
             raise BadFile(path, f"column {name!r} holds {t}, not numbers")
 
 

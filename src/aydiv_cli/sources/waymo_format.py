@@ -92,6 +92,8 @@ CAMERA_EXTRINSIC = f"{_CAL}.extrinsic.transform"
 CAMERA_WIDTH = f"{_CAL}.width"
 CAMERA_HEIGHT = f"{_CAL}.height"
 CAMERA_SHUTTER = f"{_CAL}.rolling_shutter_direction"
+#: the columns that hold text, bytes or an enum (string or int8); every other holds numbers
+TEXT_COLUMNS = (KEY_SEGMENT, KEY_LASER, KEY_CAMERA, KEY_OBJECT, BOX_TYPE, CAMERA_IMAGE)
 
 #: OpenCV camera axes from Waymo camera axes: x_cv = -y_wod, y_cv = -z_wod, z_cv = x_wod.
 R_CV_FROM_WOD = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
