@@ -1,13 +1,16 @@
 """Integrity and the one-line policy through the CLI: shard checksums, checkpoint content
-hashes and fields, disk full on save, a non-UTF-8 preset, the catch-all for the unexpected."""
+hashes and fields, disk full on save, a non-UTF-8 preset, the catch-all for the unexpected;
+`infer --set` (test-time settings of a run's preset)."""
 
 from __future__ import annotations
 
 import errno
+import json
 import shutil
 import struct
 import zipfile
 
+import pyarrow.parquet as pq
 import pytest
 import torch
 from trainkit import fresh_checkpoint, micro_cache, micro_preset, one_thread
@@ -177,7 +180,7 @@ def test_a_preset_that_is_not_utf8_is_one_line(tmp_path):
     bad = tmp_path / "latin1.yaml"
     bad.write_bytes("description: caf\xe9\n".encode("latin-1"))
     line = error_line(invoke("convert", "--preset", bad), 2)
-    assert line.endswith(f"{bad}: not a UTF-8 text file (byte 15)")
+    assert line.endswith(f"{bad}: not a UTF-8 text file (byte 16)")
 
 
 def test_the_unexpected_is_one_line_with_the_debug_hint(monkeypatch, tmp_path):
@@ -195,3 +198,33 @@ def test_the_unexpected_is_one_line_with_the_debug_hint(monkeypatch, tmp_path):
     )
     r = invoke(*args, env={"AYDIV_DEBUG": "1"})
     assert isinstance(r.exception, ZeroDivisionError)
+
+
+def test_infer_set_changes_test_time_settings_only(run, tmp_path):
+    rd, cache, _ = run
+    base = ["infer", "--run", rd.path, "--cache-dir", cache, "--workers", "0", "--json"]
+    preset_text = (rd.path / "preset.yaml").read_text()
+    counts = {}
+    for name, sets in {
+        "one_per_frame": ["--set", "model.roi_head.max_detections=1"],
+        "nothing_passes": ["--set", "model.roi_head.score_thresh=1.0"],
+    }.items():
+        out = tmp_path / f"{name}.parquet"
+        r = invoke(*base, "--out", out, *sets)
+        assert r.exit_code == 0, r.stderr
+        doc = json.loads(r.stdout)
+        table = pq.read_table(out)
+        assert doc["boxes"] == table.num_rows
+        counts[name] = (table.num_rows, len(set(table.column("frame_id").to_pylist())))
+    assert counts["one_per_frame"][0] == counts["one_per_frame"][1] == 4  # one in every frame
+    assert counts["nothing_passes"][0] == 0
+    assert (rd.path / "preset.yaml").read_text() == preset_text  # the run is unchanged
+
+
+def test_infer_set_mistakes_are_one_line(run):
+    rd, cache, _ = run
+    base = ["infer", "--run", rd.path, "--cache-dir", cache, "--workers", "0"]
+    line = error_line(invoke(*base, "--set", "model.roi_head.score_thresh=2"), 2)
+    assert "model.roi_head.score_thresh" in line
+    line = error_line(invoke(*base, "--set", "model.bev.num_filters=[16,32]"), 1)
+    assert "checkpoint does not fit" in line and "module bev" in line

@@ -164,9 +164,13 @@ def infer_run(
     device: str = "auto",
     workers: int = 2,
     batch_size: int | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
 ) -> RunInference:
     """Predict a split (default: the preset's eval split) with a trained run's weights (default:
-    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT)."""
+    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT).
+    `overrides` (`--set`) change the run's preset for this inference only, e.g.
+    `model.roi_head.post.score_thresh=0.3`; an override that changes the model's shape makes
+    the checkpoint not fit (one line naming the modules)."""
     from aydiv_cli import metrics as M
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.errors import UsageError
@@ -175,7 +179,7 @@ def infer_run(
     from aydiv_cli.train import checkpoints as C
     from aydiv_cli.train.distributed import resolve_device
 
-    loaded = rundir.load_preset()
+    loaded = rundir.load_preset(overrides)
     p = loaded.preset
     if p.model is None:
         raise UsageError(f"{rundir.preset_file}: the preset has no model section")

@@ -18,7 +18,7 @@ from pathlib import Path
 import yaml
 
 from aydiv_cli.atomic import write_text
-from aydiv_cli.config.loader import LoadedPreset, load_resolved
+from aydiv_cli.config.loader import LoadedPreset, apply_override, load_resolved
 from aydiv_cli.errors import DataError
 
 
@@ -70,9 +70,15 @@ class RunDir:
         )
         write_text(self.preset_file, text)
 
-    def load_preset(self) -> LoadedPreset:
+    def load_preset(self, overrides: list[str] | tuple[str, ...] = ()) -> LoadedPreset:
+        """The run's resolved preset, with `--set` overrides (e.g. test-time thresholds)."""
         try:
             data = yaml.safe_load(self.preset_file.read_text())
         except (OSError, ValueError, yaml.YAMLError) as e:  # ValueError: not UTF-8
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
-        return load_resolved(data, str(self.preset_file))
+        if not isinstance(data, dict):
+            raise DataError(f"{self.preset_file}: not a preset (not a YAML mapping)")
+        for text in overrides:
+            apply_override(data, text)
+        source = str(self.preset_file) + (" (with --set overrides)" if overrides else "")
+        return load_resolved(data, source)

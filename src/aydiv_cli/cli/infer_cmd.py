@@ -15,6 +15,7 @@ from aydiv_cli.cli.common import (
     DeviceOpt,
     JsonOpt,
     LoaderWorkersOpt,
+    SetOpt,
     command,
 )
 from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
@@ -75,6 +76,7 @@ def infer(
         int | None,
         typer.Option("--batch-size", min=1, metavar="N", help="default: the preset's infer"),
     ] = None,
+    overrides: SetOpt = None,
     json_mode: JsonOpt = False,
 ) -> None:
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
@@ -87,8 +89,9 @@ def infer(
     if fmt not in ("parquet", "av2"):
         raise UsageError(f"--format {fmt!r}: expected parquet or av2")
     done = infer_run(
-        RunDir.open(run), cache_dir, out, split, checkpoint, out_file, device, workers, batch_size
-    )
+        RunDir.open(run), cache_dir, out, split, checkpoint, out_file, device, workers, batch_size,
+        overrides or [],
+    )  # fmt: skip
     rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
     checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
     written = {"predictions": str(target)}
