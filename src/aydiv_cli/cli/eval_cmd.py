@@ -117,8 +117,12 @@ def eval_(
         typer.Option("--metric", metavar="waymo|av2|kitti", help="default: the preset's"),
     ] = None,
     categories: Annotated[
-        str | None,
-        typer.Option("--categories", metavar="A,B,...", help="av2: categories to evaluate"),
+        list[str] | None,
+        typer.Option(
+            "--categories",
+            metavar="A,B,...",
+            help="av2: categories to evaluate (comma-separated, repeatable: the union)",
+        ),
     ] = None,
     json_mode: JsonOpt = False,
     plots: Annotated[
@@ -148,7 +152,8 @@ def eval_(
     out = Output(json_mode)
     bounds = parse_bounds(fail_under)
     overrides = list(overrides or [])
-    cats = [c.strip() for c in categories.split(",") if c.strip()] if categories else None
+    cats = [c.strip() for item in categories or [] for c in item.split(",") if c.strip()]
+    cats = list(dict.fromkeys(cats)) or None  # every repeat counts, in order, once each
     metrics_path: Path | None = None
     loaded = None
     if run is not None:
