@@ -89,6 +89,9 @@ def test_fast_verification_hashes_a_shard_once_until_it_changes(micro, tmp_path,
     calls = []
     real = V.sha256_file
     monkeypatch.setattr(V, "sha256_file", lambda p: calls.append(p) or real(p))
+    V._seen.clear()
+    V.verify_shards(Manifest.read(cache / "synth-micro" / "val"), "x", mode="fast")
+    assert calls == []  # convert stamped what it wrote: a first open hashes nothing
     n = len(Manifest.read(split).shards)
     for _ in range(2):
         V._seen.clear()  # a new process

@@ -28,7 +28,7 @@ from typing import Any
 from aydiv_cli.cache import FrameCache, locked_manifest, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import run_units
-from aydiv_cli.cache.verify import ShardChecksumError, damaged_units
+from aydiv_cli.cache.verify import ShardChecksumError, damaged_units, stamp_written
 from aydiv_cli.config.loader import LoadedPreset
 from aydiv_cli.console import Output
 from aydiv_cli.errors import DataError, UsageError
@@ -256,6 +256,7 @@ def convert_split(
             out.warn(w)
         with locked_manifest(out_dir, init) as m:
             m.shards[result.unit] = result.record
+            stamp_written(out_dir, result.record)
         summary.add(result)
 
     known = all(u.frames is not None for u in todo)

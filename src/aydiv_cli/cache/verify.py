@@ -2,12 +2,12 @@
 
 Modes (`aydiv --verify MODE ...` or env `AYDIV_VERIFY`, default `fast`):
 - `full`: hash every shard the first time a process opens it.
-- `fast`: hash a shard once, then trust it while its file is unchanged: after a successful
-  hash the file's (size, mtime, ctime, inode) is stamped in `.verified.json` beside the
-  manifest, and a shard whose stat still matches its stamp is not hashed again. Any write
-  to the file (even one that keeps its size and restores its mtime) changes its ctime, so
-  the next open hashes it again. Silent media corruption that changes no metadata is what
-  only `full` catches.
+- `fast`: hash a shard once (the writer's own hash counts), then trust it while its file
+  is unchanged: after a successful hash the file's (size, mtime, ctime, inode) is stamped
+  in `.verified.json` beside the manifest, and a shard whose stat still matches its stamp
+  is not hashed again. Any write to the file (even one that keeps its size and restores
+  its mtime) changes its ctime, so the next open hashes it again. Silent media corruption
+  that changes no metadata is what only `full` catches.
 - `off`: trust the files (sizes and frame counts are still checked when reading).
 
 A mismatch is a DataError naming the shard and the command that rebuilds it. Stamps are a
@@ -86,6 +86,16 @@ def save_stamps(directory: Path, stamps: dict, before: dict) -> None:
     if stamps != before:
         with contextlib.suppress(OSError):  # a read-only cache: hash again next time
             write_json(Path(directory) / STAMPS, stamps)
+
+
+def stamp_written(directory: Path, rec: dict[str, Any]) -> None:
+    """Stamp a shard just written (its record's sha256 was computed from the file on disk),
+    so that `fast` readers need not hash it again. Call under the manifest's lock."""
+    stamps = _read_stamps(Path(directory))
+    before = dict(stamps)
+    with contextlib.suppress(OSError):
+        stamps[rec["file"]] = [rec["sha256"], *_stat(Path(directory) / rec["file"])]
+    save_stamps(directory, stamps, before)
 
 
 def verify_shards(manifest: Manifest, rebuild: str, mode: str | None = None) -> None:
