@@ -138,7 +138,12 @@ def _run_dir(tmp_path, preset):
         ("av2", "waymo", [], "class 'REGULAR_VEHICLE' is not a Waymo object type"),
         ("waymo", "kitti", [], "class 'VEHICLE' is not a KITTI object type"),
         ("kitti", "kitti", [], "--format kitti needs --source-dir"),
-        ("kitti", "nuscenes", [], "--format 'nuscenes': expected one of waymo, av2, kitti"),
+        (
+            "kitti",
+            "nuscenes",
+            [],
+            "--format 'nuscenes': expected one of parquet, waymo, av2, kitti",
+        ),
     ],
 )
 def test_refusals_exit_2_in_one_line(tmp_path, preset, fmt, extra, message):

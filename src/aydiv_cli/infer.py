@@ -194,11 +194,15 @@ def infer_run(
     batch_size: int | None = None,
     tta: str | None = None,
     merge=None,
+    overrides: list[str] | tuple[str, ...] = (),
 ) -> RunInference:
     """Predict a split (default: the preset's eval split) with a trained run's weights (default:
     best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT).
     `tta`: a views spec (default: the preset's `infer.tta.views`), `merge`: a
-    `boxfusion.MergeConfig` (default: `infer.tta.merge`)."""
+    `boxfusion.MergeConfig` (default: `infer.tta.merge`). `overrides` (`--set`) change the
+    run's preset for this inference only, e.g. `model.roi_head.post.score_thresh=0.3`; an
+    override that changes the model's shape makes the checkpoint not fit (one line naming the
+    modules)."""
     from aydiv_cli import metrics as M
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.errors import UsageError
@@ -209,7 +213,7 @@ def infer_run(
     from aydiv_cli.tta import passes, predict_tta
     from aydiv_cli.views import parse_views
 
-    loaded = rundir.load_preset()
+    loaded = rundir.load_preset(overrides)
     p = loaded.preset
     if p.model is None:
         raise UsageError(f"{rundir.preset_file}: the preset has no model section")

@@ -15,6 +15,7 @@ from aydiv_cli.cli.common import (
     DeviceOpt,
     JsonOpt,
     LoaderWorkersOpt,
+    SetOpt,
     command,
 )
 from aydiv_cli.cli.merge_opts import (
@@ -93,6 +94,7 @@ def infer(
         int | None,
         typer.Option("--batch-size", min=1, metavar="N", help="default: the preset's infer"),
     ] = None,
+    overrides: SetOpt = None,
     json_mode: JsonOpt = False,
 ) -> None:
     """Predict every frame of a split with a trained run; boxes in the ego frame."""
@@ -105,11 +107,13 @@ def infer(
     set_threads(threads)
     out = Output(json_mode)
     rundir = RunDir.open(run)
-    check_format(fmt, rundir.load_preset().preset.dataset.classes, source_dir)
-    cfg = merge_config(rundir.load_preset().preset.infer.tta.merge, merge, merge_iou)
+    run_preset = rundir.load_preset(overrides or []).preset
+    check_format(fmt, run_preset.dataset.classes, source_dir)
+    cfg = merge_config(run_preset.infer.tta.merge, merge, merge_iou)
     done = infer_run(
-        rundir, cache_dir, out, split, checkpoint, out_file, device, workers, batch_size, tta, cfg
-    )
+        rundir, cache_dir, out, split, checkpoint, out_file, device, workers, batch_size, tta, cfg,
+        overrides or [],
+    )  # fmt: skip
     rundir, res, p, target = RunDir(run), done.result, done.loaded.preset, done.predictions
     checkpoint, cache, cache_split, dev = done.checkpoint, done.cache, done.split, done.device
     frames = None
