@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from aydiv_cli.model.config import Backbone3DConfig
-from aydiv_cli.model.spconv_backend import spconv
+from aydiv_cli.model.spconv_backend import sparse_call, spconv
 
 
 def _bn(c: int, momentum: float) -> nn.BatchNorm1d:
@@ -119,12 +119,12 @@ class SparseBackbone3D(nn.Module):
     def level(self, x: spconv.SparseConvTensor, lvl: int) -> spconv.SparseConvTensor:
         """Run level `lvl` (1..4); level 1 includes conv_input."""
         if lvl == 1:
-            x = self.conv_input(x)
-        return self.levels[lvl - 1](x)
+            x = sparse_call(self.conv_input, x)
+        return sparse_call(self.levels[lvl - 1], x)
 
     def to_bev(self, x: spconv.SparseConvTensor) -> torch.Tensor:
         """conv_out + height compression: (B, out * D, H, W)."""
-        x = self.conv_out(x)
+        x = sparse_call(self.conv_out, x)
         d, h, w = x.spatial_shape
         f = x.features
         idx = x.indices.long()

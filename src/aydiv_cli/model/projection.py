@@ -138,9 +138,10 @@ def sample_image_features(
     padded = grid.new_full((B * p_max, C, K, 2), 2.0)  # 2.0 lies outside: zeros
     padded[slot] = grid
     padded = padded.view(B, p_max, C, K, 2).transpose(1, 2).reshape(B * C, p_max, K, 2)
-    sampled = F.grid_sample(
-        features.reshape(B * C, Ci, h, w),
-        padded.to(features.dtype),
+    dt = torch.promote_types(features.dtype, torch.float32)  # a reduced-precision grid is off
+    sampled = F.grid_sample(  # by up to 1/256 of the map (autocast runs it in float32 anyway)
+        features.reshape(B * C, Ci, h, w).to(dt),
+        padded.to(dt),
         mode="bilinear",
         padding_mode="zeros",
         align_corners=False,

@@ -34,6 +34,7 @@ from aydiv_cli.model import box_coder
 from aydiv_cli.model.config import RoIHeadConfig
 from aydiv_cli.model.interfaces import CameraBatch, RoIFusion, RoIFusionStage
 from aydiv_cli.model.losses import corner_loss, smooth_l1
+from aydiv_cli.model.precision import float32_region
 from aydiv_cli.model.projection import (
     mean_over_cameras,
     project_to_cameras,
@@ -127,6 +128,7 @@ class RoIHead(nn.Module):
     # -- training targets -----------------------------------------------------------------
 
     @torch.no_grad()
+    @float32_region
     def sample_targets(self, proposals, gt_boxes, gt_labels) -> dict[str, torch.Tensor]:
         """Sample `rois_per_image` RoIs per sample with their GT, IoU and masks."""
         sc = self.cfg.sampler
@@ -238,6 +240,7 @@ class RoIHead(nn.Module):
         boxes = from_canonical(local, rois)
         return torch.cat([boxes[..., :6], box_coder.wrap_angle(boxes[..., 6:])], -1)
 
+    @float32_region
     def loss(self, cls, reg, targets):
         cfg = self.cfg
         cls_loss = F.binary_cross_entropy_with_logits(cls, targets["cls_target"])
@@ -266,6 +269,7 @@ class RoIHead(nn.Module):
         return losses, stats
 
     @torch.no_grad()
+    @float32_region
     def postprocess(self, cls, reg, proposals) -> list[dict[str, torch.Tensor]]:
         """Per frame: refined boxes, labels, scores after the score threshold and final NMS."""
         cfg = self.cfg

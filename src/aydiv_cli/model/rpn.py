@@ -27,6 +27,7 @@ from aydiv_cli.model import box_coder
 from aydiv_cli.model.anchors import AnchorGenerator, assign_anchors
 from aydiv_cli.model.config import ProposalConfig, RPNConfig
 from aydiv_cli.model.losses import sigmoid_focal_loss, smooth_l1
+from aydiv_cli.model.precision import float32_region
 
 
 class RPNHead(nn.Module):
@@ -60,6 +61,7 @@ class RPNHead(nn.Module):
             "anchor_set": anchor_set,
         }
 
+    @float32_region
     def loss(self, out, gt_boxes: torch.Tensor, gt_labels: torch.Tensor):
         """Named losses and stats; gt_boxes (B, M, 7), gt_labels (B, M) (-1 = padding)."""
         cfg = self.cfg
@@ -117,6 +119,7 @@ class RPNHead(nn.Module):
         return torch.cat([boxes[..., :6], yaw[..., None]], -1)
 
     @torch.no_grad()
+    @float32_region
     def proposals(self, out, pcfg: ProposalConfig) -> dict[str, torch.Tensor]:
         """Per sample the NMS survivors: rois (B, K, 7), scores, labels (class index), valid."""
         boxes = self.decode(out)

@@ -8,7 +8,13 @@ imported it. With CUDA present nothing is patched (install `spconv-cu12x` there)
 
 Everything else in aydiv imports sparse convolution from here:
 
-    from aydiv_cli.model.spconv_backend import spconv
+    from aydiv_cli.model.spconv_backend import spconv, sparse_call
+
+Dtypes under autocast (`sparse_call`): spconv's CUDA kernels take float16 and its autograd
+functions cast their inputs to float16 under CUDA autocast themselves (`custom_fwd`), so on
+CUDA a module is called as is. Its CPU kernels know float32/float64 only (no bfloat16), and
+its Python layer calls `torch.mm`, which CPU autocast would turn into bfloat16: on the CPU a
+sparse module therefore runs with autocast off on float32 features, and returns float32.
 """
 
 from __future__ import annotations
@@ -47,4 +53,14 @@ if CPU_SHIM:
 
 SparseConvTensor = spconv.SparseConvTensor
 
-__all__ = ["CPU_SHIM", "SparseConvTensor", "spconv"]
+
+def sparse_call(module, x: SparseConvTensor) -> SparseConvTensor:
+    """`module(x)` in the dtype spconv supports on x's device (see the module docstring)."""
+    device = x.features.device.type
+    if device == "cuda" or not torch.is_autocast_enabled(device):
+        return module(x)
+    with torch.autocast(device, enabled=False):
+        return module(x.replace_feature(x.features.float()))
+
+
+__all__ = ["CPU_SHIM", "SparseConvTensor", "sparse_call", "spconv"]

@@ -170,7 +170,7 @@ class VoxelQueryPool(nn.Module):
             rel = (level.centers[vi] - xyz[pi]) / self.radius
             h = torch.relu(f + self.pos_in(rel))
             h = self.mlp(h)
-            pooled = pooled.scatter_reduce(
+            pooled = pooled.to(h.dtype).scatter_reduce(  # h: the autocast dtype under AMP
                 0, pi[:, None].expand(-1, h.shape[1]), h, reduce="amax", include_self=True
             )
         return self.out(pooled)
