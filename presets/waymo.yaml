@@ -17,7 +17,7 @@ train:
   schedule: {name: onecycle, pct_start: 0.4, div_factor: 10, final_div_factor: 10000,
              momentum: [0.95, 0.85]}
   grad_clip: 10.0
-  amp: true
+  amp: auto  # CUDA float16 mixed precision; float32 on a CPU (train.amp: true = bfloat16 there)
   val: {every: 10, batch_size: 4}
 augment:
   gt_sampling: {per_frame: {VEHICLE: 15, PEDESTRIAN: 10, CYCLIST: 10}, min_points: 5}

@@ -32,6 +32,7 @@ from aydiv_cli.data.dataset import InferDataset, collate_infer, worker_init
 from aydiv_cli.model.batch import SampleBuilder, _transform_boxes
 from aydiv_cli.predictions import BoxTable
 from aydiv_cli.rundir import RunDir
+from aydiv_cli.train.amp import amp_policy
 
 AV2_COLUMNS = (
     "log_id", "timestamp_ns", "category", "tx_m", "ty_m", "tz_m", "length_m", "width_m",
@@ -85,13 +86,15 @@ def predict_cache(
     batch_size: int = 4,
     workers: int = 0,
     indices=None,
-    amp: bool = False,
+    amp: bool | str = False,
     on_batch: Callable[[int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> InferResult:
     """Predict every frame of `cache` (or `indices`); `on_batch(n_frames)` after each batch.
-    `should_stop()` true ends early (the result then covers the frames done)."""
+    `should_stop()` true ends early (the result then covers the frames done). `amp`: the
+    preset's `train.amp` (`train.amp.amp_policy`)."""
     model.eval()
+    precision = amp_policy(amp, device)
     dataset = InferDataset(cache, builder)
     if indices is not None:
         dataset = Subset(dataset, list(indices))
@@ -105,8 +108,7 @@ def predict_cache(
     for batch, metas in loader:
         t0 = time.perf_counter()
         batch = batch.to(device)
-        use_amp = amp and device.type == "cuda"
-        with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+        with precision.autocast():
             outs = model.predict(batch)
         _sync(device)
         model_s += time.perf_counter() - t0

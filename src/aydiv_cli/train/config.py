@@ -81,7 +81,11 @@ class TrainConfig(_Section):
     optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig)
     schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
     grad_clip: float = Field(10.0, ge=0, description="clip the gradient norm to this; 0: off")
-    amp: bool = Field(True, description="mixed precision (float16 autocast) on CUDA; CPU: off")
+    amp: bool | Literal["auto"] = Field(
+        "auto",
+        description="mixed precision: true = CUDA float16 (+ GradScaler), CPU bfloat16; "
+        "auto = CUDA float16, CPU float32 (bfloat16 measured slower on CPU); false = float32",
+    )
     sync_bn: bool = Field(False, description="SyncBatchNorm across processes (torchrun, CUDA)")
     find_unused_parameters: bool = Field(
         False, description="DDP: allow parameters without gradient in a step (slower)"

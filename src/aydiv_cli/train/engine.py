@@ -53,6 +53,7 @@ from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.train import checkpoints as C
+from aydiv_cli.train.amp import amp_policy
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
 from aydiv_cli.train.optim import build_optimizer, build_scheduler
@@ -264,8 +265,8 @@ class Trainer:
         self.optimizer = build_optimizer(self.params, self.cfg)
         self.total_steps = self.cfg.epochs * self.steps_per_epoch
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
-        self.amp = bool(self.cfg.amp and self.device.type == "cuda")
-        self.scaler = torch.amp.GradScaler("cuda") if self.amp else None
+        self.precision = amp_policy(self.cfg.amp, self.device)
+        self.scaler = self.precision.grad_scaler()
         if ctx.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
@@ -400,7 +401,7 @@ class Trainer:
             self.log.write(
                 "event", event="resume" if self.opts.resume else "start",
                 global_step=self.global_step, epoch=self.epoch, step=self.step,
-                world_size=ctx.world, device=str(self.device),
+                world_size=ctx.world, device=str(self.device), precision=self.precision.name,
                 steps_per_epoch=self.steps_per_epoch, total_steps=self.total_steps,
             )  # fmt: skip
         if self.opts.resume:
@@ -500,7 +501,7 @@ class Trainer:
         torch.manual_seed(step_seed(cfg.seed, ctx.rank, self.global_step))
         self.model.train()
         batch = batch.to(self.device)
-        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+        with self.precision.autocast():
             out = self.model(batch)
         terms = _loss_terms(out)
         loss = terms["total"]
@@ -624,7 +625,7 @@ class Trainer:
         with self.out.progress(f"validate epoch {self.epoch}", len(cache), "frames") as bar:
             res = predict_cache(
                 self.module, cache, self.val_builder, self.classes, self.device,
-                self.cfg.val.batch_size, self.opts.workers, idx, self.amp,
+                self.cfg.val.batch_size, self.opts.workers, idx, self.cfg.amp,
                 on_batch=lambda n: bar.advance(n * ctx.world),
                 should_stop=lambda: self.stop.requested is not None,
             )  # fmt: skip
