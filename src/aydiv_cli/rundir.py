@@ -2,6 +2,7 @@
 
 runs/NAME/
   preset.yaml            the resolved preset (every default filled in) that trained it
+  run.json               command line, working directory and environment (`aydiv doctor`)
   metrics.jsonl          one JSON line per logged step / epoch (train)
   checkpoints/           epoch-NNNN.pt, last.pt, best.pt (train; atomic writes)
   predictions/<split>.parquet   (infer)

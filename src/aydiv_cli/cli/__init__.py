@@ -43,6 +43,7 @@ def _register() -> None:
         ablate_cmd,
         convert_cmd,
         depth_cmd,
+        doctor_cmd,
         eval_cmd,
         infer_cmd,
         presets_cmd,
@@ -58,6 +59,7 @@ def _register() -> None:
     app.command("ablate", epilog=ablate_cmd.EXAMPLE)(ablate_cmd.ablate)
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
+    app.command("doctor", epilog=doctor_cmd.EXAMPLE)(doctor_cmd.doctor)
 
 
 _register()

@@ -47,6 +47,7 @@ from aydiv_cli.convert import ensure_split
 from aydiv_cli.data.augment import Augmenter, check_region
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
+from aydiv_cli.environment import write_run_record
 from aydiv_cli.errors import AydivError, DataError, UsageError
 from aydiv_cli.infer import merge_tables, predict_cache
 from aydiv_cli.model.batch import collate
@@ -292,6 +293,7 @@ class Trainer:
         if ctx.is_main:
             if not opts.resume:
                 self.run_dir.write_preset(loaded)
+            write_run_record(self.run_dir.path)  # environment + command line (run.json)
             tb = self.run_dir.path / "tensorboard"
             self.log = RunLog(self.run_dir.log_file, tb, resume_step)
 
