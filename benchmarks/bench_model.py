@@ -15,6 +15,12 @@ Published anchor: Voxel R-CNN runs at about 40 ms per KITTI frame on an RTX 2080
 
     python benchmarks/bench_model.py [--device cpu|cuda] [--preset synth] [--repeat 3]
         [--variants gcfat-sffa-vga,none-none-none] [--skip-waymo] [--threads 1,default]
+        [--amp] [--train-batch N]
+
+`--amp` runs under the device's mixed-precision policy (`train.amp: true`: CUDA float16,
+CPU bfloat16); `--train-batch N` also times one training step (forward, backward, optimiser
+step, with the GradScaler on CUDA) on N copies of the frame and reports its peak memory, e.g.
+the waymo preset's per-GPU batch (32 frames over 8 GPUs: 4).
 """
 
 from __future__ import annotations
@@ -84,7 +90,15 @@ def waymo_like_frame(points_frame, image_size=(1920, 1280), cameras=5):
         T[:3, :3] = cam_from_ego_axes @ R_ego_from_cam_body.T
         T[:3, 3] = -T[:3, :3] @ np.array([1.5, 0.0, 2.0])
         cams.append(CameraImage(f"cam{i}", data, "jpeg", w, h, K, np.zeros(5), T))
-    return Frame("waymo-like/0", "waymo-like", 0, np.eye(4), points_frame.points, cameras=cams)
+    return Frame(
+        "waymo-like/0",
+        "waymo-like",
+        0,
+        np.eye(4),
+        points_frame.points,
+        cameras=cams,
+        boxes=points_frame.boxes,
+    )
 
 
 def measure(args) -> dict:
@@ -125,9 +139,18 @@ def measure(args) -> dict:
         if dev.type == "cuda":
             torch.cuda.synchronize()
 
+    from aydiv_cli.train.amp import amp_policy
+
+    policy = amp_policy(args.amp, dev)
+
+    def peak_mb() -> float:
+        if dev.type == "cuda":
+            return torch.cuda.max_memory_allocated() / 2**20
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    with torch.no_grad():
+    with torch.no_grad(), policy.autocast():
         det.predict(batch)
         sync()
         times = []
@@ -136,11 +159,10 @@ def measure(args) -> dict:
             preds = det.predict(batch)
             sync()
             times.append((time.perf_counter() - t) * 1000)
-    peak = (
-        torch.cuda.max_memory_allocated() / 2**20
-        if dev.type == "cuda"
-        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    )
+    peak = peak_mb()
+    train = {}
+    if args.train_batch:
+        train = train_step(det, sample, args.train_batch, policy, dev, sync, peak_mb)
     return {
         "bench": "model",
         "preset": "waymo" if args.waymo else args.preset,
@@ -160,7 +182,40 @@ def measure(args) -> dict:
         "detections": int(preds[0]["boxes"].shape[0]),
         "peak_mem_mb": round(peak, 1),
         "peak_mem_kind": "cuda_max_allocated" if dev.type == "cuda" else "process_max_rss",
+        "precision": policy.name,
+        **train,
     }
+
+
+def train_step(det, sample, n, policy, dev, sync, peak_mb) -> dict:
+    """One warm-up and one timed training step on n copies of `sample`; its peak memory."""
+    import torch
+
+    from aydiv_cli.model.batch import collate
+
+    batch = collate([sample] * n).to(dev)
+    det.train()
+    opt = torch.optim.AdamW(det.parameters(), lr=1e-4)
+    scaler = policy.grad_scaler()
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    ms = []
+    for _ in range(2):
+        t = time.perf_counter()
+        with policy.autocast():
+            loss = det(batch)["total"]
+        opt.zero_grad(set_to_none=True)
+        if scaler is not None:
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+        else:
+            loss.backward()
+            opt.step()
+        sync()
+        ms.append((time.perf_counter() - t) * 1000)
+    return {"train_batch": n, "train_step_ms": round(ms[-1], 1),
+            "train_peak_mem_mb": round(peak_mb(), 1)}  # fmt: skip
 
 
 def main() -> None:
@@ -171,6 +226,8 @@ def main() -> None:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--threads", default="1,default", help="comma list: numbers or 'default'")
     ap.add_argument("--skip-waymo", action="store_true")
+    ap.add_argument("--amp", action="store_true", help="the device's mixed precision")
+    ap.add_argument("--train-batch", type=int, default=0, help="also time a training step")
     ap.add_argument("--timeout", type=float, default=1800, help="seconds per measurement")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--variant", default=None, help=argparse.SUPPRESS)
@@ -189,7 +246,9 @@ def main() -> None:
             env["OMP_NUM_THREADS"] = threads
             env["MKL_NUM_THREADS"] = threads
         cmd = [sys.executable, __file__, "--worker", "--device", args.device,
-               "--preset", args.preset, "--repeat", str(args.repeat), *extra]  # fmt: skip
+               "--preset", args.preset, "--repeat", str(args.repeat),
+               "--train-batch", str(args.train_batch), *(["--amp"] if args.amp else []),
+               *extra]  # fmt: skip
         try:
             p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=args.timeout)
         except subprocess.TimeoutExpired:

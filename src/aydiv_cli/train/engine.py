@@ -586,9 +586,16 @@ class Trainer:
                 "step", epoch=self.epoch + 1, step=self.step, global_step=self.global_step,
                 lr=self.optimizer.param_groups[0]["lr"],
                 frames_per_s=round(self.window.frames_per_s, 3), **self._split(m),
+                **self._gpu_memory(),
             )  # fmt: skip
         self._last_loss = m.get("total", getattr(self, "_last_loss", None))
         self.window = _Means()
+
+    def _gpu_memory(self) -> dict[str, float]:
+        """Peak CUDA memory allocated by this process so far (nothing on the CPU)."""
+        if self.device.type != "cuda":
+            return {}
+        return {"gpu_mem_peak_mb": round(torch.cuda.max_memory_allocated(self.device) / 2**20, 1)}
 
     def _status(self) -> str:
         loss = getattr(self, "_last_loss", None)
@@ -688,6 +695,7 @@ class Trainer:
             last_val=self.last_val,
             world_size=self.ctx.world,
             rank=self.ctx.rank,
+            extra={"precision": self.precision.name, **self._gpu_memory()},
         )
 
 
