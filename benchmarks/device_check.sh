@@ -11,6 +11,8 @@
 #      frame: five cameras, ~150 k points) and one waymo training step at its per-GPU batch;
 #   6. prints one JSON line per figure (and writes them to $OUT/device_check.jsonl).
 #
+# stdout holds the JSON lines only; everything else goes to stderr.
+#
 # Usage (from the repository root):
 #   bash benchmarks/device_check.sh [OUT_DIR]            # default OUT_DIR: device-check
 # Environment:
@@ -91,7 +93,7 @@ PY
 
 log "pytest -m cuda"
 set +e
-"$PY" -m pytest -q -m cuda -rs tests 2>&1 | tee "$OUT/pytest-cuda.log"
+"$PY" -m pytest -q -m cuda -rs tests 2>&1 | tee "$OUT/pytest-cuda.log" >&2
 rc=${PIPESTATUS[0]}
 set -e
 emit "{\"check\": \"pytest_cuda\", \"exit_code\": $rc, \"summary\": \"$(tail -n 1 "$OUT/pytest-cuda.log" | tr -d '"=')\"}"

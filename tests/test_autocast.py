@@ -10,6 +10,7 @@ import math
 import pytest
 import torch
 
+from aydiv_cli import registry
 from aydiv_cli.config import loader
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import LOSS_NAMES, build_detector
@@ -35,15 +36,20 @@ COMBOS = [
 def overrides(ib, fu, rf) -> list[str]:
     ov = [f"model.image_backbone.name={ib}", f"model.fusion.name={fu}",
           f"model.roi_fusion.name={rf}"]  # fmt: skip
-    if ib != "none":
-        ov.append(f"model.image_backbone.config={json.dumps(TINY_CONFIGS[ib])}")
+    if ib != "none":  # no stochastic depth: with one frame it may drop a block's whole branch
+        cfg = dict(TINY_CONFIGS[ib])
+        if "drop_path" in registry.get("image_backbone", ib).Config.model_fields:
+            cfg["drop_path"] = 0.0
+        ov.append(f"model.image_backbone.config={json.dumps(cfg)}")
     return ov
 
 
 @pytest.fixture(scope="module")
 def frames():
+    """One synth-tiny frame (the dtype paths do not depend on the batch size; a CUDA test
+    batches two)."""
     src = loader.load("synth-tiny").preset.source.create("source")
-    return list(src.frames("train", "00000", limit=3))[1:]
+    return list(src.frames("train", "00000", limit=2))[1:]
 
 
 def toy_level(n=300, channels=8, seed=0) -> LevelFeatures:
@@ -123,7 +129,7 @@ def test_every_stage_trains_two_steps_and_predicts_under_cpu_autocast(combo, fra
     det.eval()
     with torch.autocast(**BF16):
         preds = det.predict(batch)
-    assert len(preds) == 2
+    assert len(preds) == len(frames)
     cfg = det.cfg.roi_head
     for p in preds:
         n = p["boxes"].shape[0]

@@ -4,18 +4,27 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 
 import pytest
 import torch
 from conftest import run_aydiv
 from trainkit import micro_cache, micro_preset
 
-from aydiv_cli import environment
+from aydiv_cli import environment, registry
+
+
+def doctor(*args):
+    from typer.testing import CliRunner
+
+    from aydiv_cli.cli import app
+
+    return CliRunner().invoke(app, ["doctor", *map(str, args)])
 
 
 def test_doctor_json_names_torch_spconv_and_the_stages(tmp_path):
-    r = run_aydiv("doctor", "--json", "--cache-dir", tmp_path / "cache")
-    assert r.returncode == 0, r.stderr
+    r = doctor("--json", "--cache-dir", tmp_path / "cache")
+    assert r.exit_code == 0, r.stderr
     env = json.loads(r.stdout)
     assert env["torch"]["version"] == torch.__version__
     assert env["torch"]["cuda_build"] == torch.version.cuda
@@ -26,6 +35,8 @@ def test_doctor_json_names_torch_spconv_and_the_stages(tmp_path):
     assert env["stages"]["registered"] >= 20 and env["stages"]["broken"] == []
     assert env["cache"]["path"] == str(tmp_path / "cache") and env["cache"]["free_gib"] > 0
     assert env["cpu"]["cores"] == os.cpu_count() and env["problems"] == []
+    human = doctor("--cache-dir", tmp_path / "cache")
+    assert human.exit_code == 0 and f"spconv {env['spconv']['version']}" in human.stdout
 
 
 @pytest.fixture
@@ -34,29 +45,30 @@ def broken_plugin(tmp_path):
     (tmp_path / "aydiv_broken_plugin.py").write_text("raise ImportError('libfoo.so missing')\n")
     info = tmp_path / "aydiv_broken_plugin-1.0.dist-info"
     info.mkdir()
-    (info / "METADATA").write_text(
-        "Metadata-Version: 2.1\nName: aydiv-broken-plugin\nVersion: 1.0\n"
-    )
+    meta = "Metadata-Version: 2.1\nName: aydiv-broken-plugin\nVersion: 1.0\n"
+    (info / "METADATA").write_text(meta)
     (info / "entry_points.txt").write_text(
         "[aydiv.stages]\nimage_backbone.broken = aydiv_broken_plugin:Broken\n"
     )
-    return tmp_path
+    sys.path.insert(0, str(tmp_path))
+    registry.refresh()
+    yield tmp_path
+    sys.path.remove(str(tmp_path))
+    registry.refresh()
 
 
 def test_doctor_exits_1_naming_a_stage_whose_import_raises(broken_plugin):
-    env = {"PYTHONPATH": os.pathsep.join([str(broken_plugin), os.environ.get("PYTHONPATH", "")])}
-    r = run_aydiv("doctor", "--json", env_extra=env)
-    assert r.returncode == 1
+    r = doctor("--json")
+    assert r.exit_code == 1
     doc = json.loads(r.stdout)  # the report is still complete
-    assert [(b["kind"], b["name"]) for b in doc["stages"]["broken"]] == [
-        ("image_backbone", "broken")
-    ]
+    broken = [(b["kind"], b["name"]) for b in doc["stages"]["broken"]]
+    assert broken == [("image_backbone", "broken")]
     assert "libfoo.so missing" in doc["problems"][0]
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("aydiv: error:")]
     assert len(err) == 1 and "image_backbone.broken" in err[0] and "aydiv-broken-plugin" in err[0]
     assert "Traceback" not in r.stderr
-    human = run_aydiv("doctor", env_extra=env)
-    assert human.returncode == 1 and "1 failing to import" in human.stdout
+    human = doctor()
+    assert human.exit_code == 1 and "1 failing to import" in human.stdout
 
 
 @pytest.mark.parametrize(
@@ -98,6 +110,7 @@ def test_spconv_cuda_major_must_match_torch(monkeypatch):
 
 
 def test_a_new_run_directory_records_versions_and_the_command_line(tmp_path_factory, tmp_path):
+    """`aydiv train --set train.amp=true --device cpu`: bfloat16 autocast, and run.json."""
     preset, cache = micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
     run = tmp_path / "run"
     args = ["train", "--preset", preset, "--cache-dir", cache, "--out", run, "--workers", "0",
@@ -107,8 +120,8 @@ def test_a_new_run_directory_records_versions_and_the_command_line(tmp_path_fact
     assert r.returncode == 0, r.stderr[-2000:]
     rec = json.loads((run / "run.json").read_text())
     assert rec["argv"][1:] == [str(a) for a in args]
-    assert rec["command"].endswith("--max-steps 2 --set train.val.every=0 --set train.amp=true "
-                                   "--device cpu")  # fmt: skip
+    assert rec["command"].endswith("--set train.amp=true --device cpu")
+    assert rec["cwd"] == os.getcwd()
     env = rec["environment"]
     assert env["torch"]["version"] == torch.__version__ and env["aydiv"]
     assert env["spconv"]["version"] and env["python"]["version"]
@@ -117,10 +130,12 @@ def test_a_new_run_directory_records_versions_and_the_command_line(tmp_path_fact
     assert start["precision"] == "bfloat16"  # train.amp on a CPU: bfloat16 autocast
     steps = [x for x in logs if x["kind"] == "step"]
     assert len(steps) == 2 and all(0 < s["loss"]["total"] < 100 for s in steps)
-    # a resume appends its command and keeps the first record
-    r = run_aydiv("train", "--out", run, "--resume", "--max-steps", "3", "--workers", "0",
-                  "--cache-dir", cache, env_extra={"OMP_NUM_THREADS": "1"})  # fmt: skip
-    assert r.returncode == 0, r.stderr[-2000:]
-    again = json.loads((run / "run.json").read_text())
-    assert again["argv"] == rec["argv"] and again["environment"] == env
-    assert [x["argv"][1:4] for x in again["resumed"]] == [["train", "--out", str(run)]]
+
+
+def test_a_resume_appends_its_command_to_run_json(tmp_path):
+    first = environment.write_run_record(tmp_path, ["aydiv", "train", "--out", "r"])
+    environment.write_run_record(tmp_path, ["aydiv", "train", "--out", "r", "--resume"])
+    rec = json.loads(first.read_text())
+    assert rec["command"] == "aydiv train --out r" and rec["environment"]["aydiv"]
+    assert [x["command"] for x in rec["resumed"]] == ["aydiv train --out r --resume"]
+    assert rec["resumed"][0]["torch"] == torch.__version__
