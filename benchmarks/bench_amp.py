@@ -23,6 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_model import overrides_for  # noqa: E402
+from benchkit import train_step  # noqa: E402
 
 
 def build(preset: str, variant: str, device: torch.device):
@@ -44,17 +45,7 @@ def step_seconds(det, batch, opt, policy, steps: int) -> tuple[list[float], dict
     times, out = [], {}
     for _ in range(steps):
         t = time.perf_counter()
-        with policy.autocast():
-            out = det(batch)
-        opt.zero_grad(set_to_none=True)
-        loss = out["total"]
-        if scaler is not None:
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-        else:
-            loss.backward()
-            opt.step()
+        out = train_step(det, batch, opt, policy, scaler)
         if batch.points.is_cuda:
             torch.cuda.synchronize()
         times.append(time.perf_counter() - t)

@@ -189,6 +189,7 @@ def measure(args) -> dict:
 
 def train_step(det, sample, n, policy, dev, sync, peak_mb) -> dict:
     """One warm-up and one timed training step on n copies of `sample`; its peak memory."""
+    import benchkit
     import torch
 
     from aydiv_cli.model.batch import collate
@@ -202,16 +203,7 @@ def train_step(det, sample, n, policy, dev, sync, peak_mb) -> dict:
     ms = []
     for _ in range(2):
         t = time.perf_counter()
-        with policy.autocast():
-            loss = det(batch)["total"]
-        opt.zero_grad(set_to_none=True)
-        if scaler is not None:
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-        else:
-            loss.backward()
-            opt.step()
+        benchkit.train_step(det, batch, opt, policy, scaler)
         sync()
         ms.append((time.perf_counter() - t) * 1000)
     return {"train_batch": n, "train_step_ms": round(ms[-1], 1),

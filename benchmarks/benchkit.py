@@ -35,3 +35,19 @@ def fit_epochs(budget_min: float, s_per_step: float, steps_per_epoch: int) -> in
     final, low-lr part rather than a budget of 1.9 epochs buying only one."""
     epoch_s = max(s_per_step * steps_per_epoch, 1e-9)
     return max(1, round(60.0 * budget_min / epoch_s))
+
+
+def train_step(det, batch, opt, policy, scaler) -> dict:
+    """One training step of a detector under an AMP policy (`aydiv_cli.train.amp`), with the
+    GradScaler when one is given; returns the forward's outputs."""
+    with policy.autocast():
+        out = det(batch)
+    opt.zero_grad(set_to_none=True)
+    if scaler is not None:
+        scaler.scale(out["total"]).backward()
+        scaler.step(opt)
+        scaler.update()
+    else:
+        out["total"].backward()
+        opt.step()
+    return out

@@ -84,7 +84,7 @@ class TrainConfig(_Section):
     amp: bool | Literal["auto"] = Field(
         "auto",
         description="mixed precision: true = CUDA float16 (+ GradScaler), CPU bfloat16; "
-        "auto = CUDA float16, CPU float32 (bfloat16 measured slower on CPU); false = float32",
+        "auto = CUDA float16, CPU float32 (see benchmarks/bench_amp.py); false = float32",
     )
     sync_bn: bool = Field(False, description="SyncBatchNorm across processes (torchrun, CUDA)")
     find_unused_parameters: bool = Field(
