@@ -155,3 +155,40 @@ def test_rpn_losses_under_autocast_stay_close_to_float32(frames):
     for k in ("rpn_cls", "rpn_box", "rpn_dir"):
         a, r = float(amp[k].detach()), float(ref[k].detach())
         assert abs(a - r) <= 0.05 * r + 1e-4, (k, a, r)
+
+
+def test_float32_region_turns_autocast_off_and_casts_its_arguments():
+    from aydiv_cli.model.precision import autocast_enabled, float32_region
+
+    @float32_region
+    def inner(a, named):
+        return (a @ a).dtype, named["b"][0].dtype, autocast_enabled("cpu")
+
+    x = torch.ones(3, 3, dtype=torch.bfloat16, requires_grad=True)
+    with torch.autocast(**BF16):
+        assert (x.float() @ x.float()).dtype == torch.bfloat16  # autocast is on out here
+        assert inner(x, {"b": [x]}) == (torch.float32, torch.float32, False)
+        assert autocast_enabled("cpu")
+        y = float32_region(lambda t: (t * 2).sum())(x)
+    y.backward()  # the gradient flows back through the cast
+    assert y.dtype == torch.float32 and x.grad.dtype == torch.bfloat16
+    assert torch.equal(x.grad.float(), torch.full((3, 3), 2.0))
+
+
+@pytest.mark.parametrize(
+    "amp, device, dtype, scaler",
+    [(True, "cpu", torch.bfloat16, False), ("auto", "cpu", None, False),
+     (False, "cpu", None, False), (True, "cuda", torch.float16, True),
+     ("auto", "cuda", torch.float16, True), (False, "cuda", None, False)],
+)  # fmt: skip
+def test_train_amp_policy_per_device(amp, device, dtype, scaler):
+    import warnings
+
+    from aydiv_cli.train.amp import amp_policy
+
+    policy = amp_policy(amp, device)
+    assert policy.dtype == dtype and policy.enabled == (dtype is not None)
+    assert policy.name == ("float32" if dtype is None else str(dtype)[6:])
+    with warnings.catch_warnings():  # a CUDA GradScaler built without CUDA warns and disables
+        warnings.simplefilter("ignore", UserWarning)
+        assert (policy.grad_scaler() is not None) == scaler

@@ -15,17 +15,27 @@ import functools
 
 import torch
 
-__all__ = ["autocast_off", "float32_region", "to_float32"]
+__all__ = ["autocast_enabled", "autocast_off", "float32_region", "to_float32"]
 
 _DEVICE_TYPES = ("cuda", "cpu")
 _REDUCED = (torch.float16, torch.bfloat16)
+
+
+def autocast_enabled(device_type: str) -> bool:
+    """Whether autocast is on for a device type ("cuda" / "cpu"), on every torch >= 2.1."""
+    try:
+        return torch.is_autocast_enabled(device_type)
+    except TypeError:  # torch < 2.4: no device argument
+        if device_type == "cpu":
+            return torch.is_autocast_cpu_enabled()
+        return torch.is_autocast_enabled()
 
 
 def autocast_off() -> contextlib.ExitStack:
     """A context with autocast disabled on every device type where it is enabled now."""
     stack = contextlib.ExitStack()
     for device in _DEVICE_TYPES:
-        if torch.is_autocast_enabled(device):
+        if autocast_enabled(device):
             stack.enter_context(torch.autocast(device, enabled=False))
     return stack
 
@@ -47,7 +57,7 @@ def float32_region(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if not any(torch.is_autocast_enabled(d) for d in _DEVICE_TYPES):
+        if not any(autocast_enabled(d) for d in _DEVICE_TYPES):
             return fn(*args, **kwargs)
         with autocast_off():
             return fn(*to_float32(args), **to_float32(kwargs))

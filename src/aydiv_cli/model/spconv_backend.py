@@ -23,6 +23,8 @@ import importlib
 
 import torch
 
+from aydiv_cli.model.precision import autocast_enabled
+
 _SHIMMED_MODULES = (
     "spconv.pytorch.cppcore",
     "spconv.pytorch.ops",
@@ -57,7 +59,7 @@ SparseConvTensor = spconv.SparseConvTensor
 def sparse_call(module, x: SparseConvTensor) -> SparseConvTensor:
     """`module(x)` in the dtype spconv supports on x's device (see the module docstring)."""
     device = x.features.device.type
-    if device == "cuda" or not torch.is_autocast_enabled(device):
+    if device == "cuda" or not autocast_enabled(device):
         return module(x)
     with torch.autocast(device, enabled=False):
         return module(x.replace_feature(x.features.float()))
