@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The GPU check of aydiv, for a machine with an NVIDIA GPU (about 8 minutes on one H100):
+# The GPU check of aydiv, for a machine with an NVIDIA GPU (sized for under 8 minutes on one
+# H100-class GPU; written without one, not yet run on a GPU):
 #
 #   1. installs the CUDA build of torch and the spconv-cu12x wheel that matches it
 #      (`aydiv doctor` names it), aydiv itself with its test extras;
