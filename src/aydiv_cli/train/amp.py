@@ -11,11 +11,11 @@
   bfloat16 units (AVX512-BF16, AMX); bfloat16 has float32's range, so no scaler.
 - `amp: false`: float32 throughout.
 - `amp: auto` (the default): CUDA float16, CPU float32. The CPU half was chosen from
-  `benchmarks/bench_amp.py` on this project's 2-core CPU with AMX bfloat16 units: a
-  bfloat16 step took 0.79x (synth-tiny, full model), 0.93x (synth, full) and 1.07x
-  (synth-tiny, LiDAR-only: the sparse convs stay float32 on a CPU) of a float32 one, a
-  gain too small and model-dependent (and, on CPUs without bfloat16 units, a loss) to give
-  up float32's precision by default; `amp: true` is there for those who want it.
+  `benchmarks/bench_amp.py` on this project's 2-core CPU with AMX bfloat16 units: with one
+  thread a bfloat16 step took 0.90-0.95x of a float32 one (synth-tiny full and LiDAR-only,
+  synth full; the sparse convs stay float32 on a CPU), with two threads 1.03-1.32x: a gain
+  too small and unsteady (and, on CPUs without bfloat16 units, a loss) to give up float32's
+  precision by default; `amp: true` is there for those who want it.
 
 Sparse convolutions and the float32 parts of the detector have their own boundaries
 (`model.spconv_backend.sparse_call`, `model.precision.float32_region`).
