@@ -33,6 +33,7 @@ from aydiv_cli.data.dataset import InferDataset, collate_infer, worker_init
 from aydiv_cli.model.batch import SampleBuilder, _transform_boxes
 from aydiv_cli.predictions import BoxTable
 from aydiv_cli.rundir import RunDir
+from aydiv_cli.train.amp import amp_policy
 
 AV2_COLUMNS = (
     "log_id", "timestamp_ns", "category", "tx_m", "ty_m", "tz_m", "length_m", "width_m",
@@ -77,14 +78,13 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def predict_batch(model, batch, device: torch.device, amp: bool = False):
-    """The model on one batch: per sample (boxes (K, 7) in the ego frame, class index (K,),
-    score (K,)), and the seconds it took. Boxes of an augmented sample are mapped back with
-    `inv(T_aug_from_ego)`."""
+def predict_batch(model, batch, device: torch.device, precision):
+    """The model on one batch under `precision` (`train.amp.amp_policy`): per sample (boxes
+    (K, 7) in the ego frame, class index (K,), score (K,)), and the seconds it took. Boxes of
+    an augmented sample are mapped back with `inv(T_aug_from_ego)`."""
     t0 = time.perf_counter()
     batch = batch.to(device)
-    use_amp = amp and device.type == "cuda"
-    with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+    with precision.autocast():
         outs = model.predict(batch)
     _sync(device)
     seconds = time.perf_counter() - t0
@@ -109,18 +109,20 @@ def predict_cache(
     batch_size: int = 4,
     workers: int = 0,
     indices=None,
-    amp: bool = False,
+    amp: bool | str = False,
     on_batch: Callable[[int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     views: list | None = None,
 ) -> InferResult:
     """Predict every frame of `cache` (or `indices`); `on_batch(n_frames)` after each batch.
-    `should_stop()` true ends early (the result then covers the frames done). `views`
-    (`aydiv_cli.views.View`): every frame is seen in each, batched together (`batch_size`
-    frames x len(views) samples a forward); `result.view` says which view found each box."""
+    `should_stop()` true ends early (the result then covers the frames done). `amp`: the
+    preset's `train.amp` (`train.amp.amp_policy`). `views` (`aydiv_cli.views.View`): every
+    frame is seen in each, batched together (`batch_size` frames x len(views) samples a
+    forward); `result.view` says which view found each box."""
     from aydiv_cli.views import ViewDataset
 
     model.eval()
+    precision = amp_policy(amp, device)
     dataset = InferDataset(cache, builder)
     if indices is not None:
         dataset = Subset(dataset, list(indices))
@@ -136,7 +138,7 @@ def predict_cache(
     model_s = 0.0
     n = 0
     for batch, metas in loader:
-        outs, dt = predict_batch(model, batch, device, amp)
+        outs, dt = predict_batch(model, batch, device, precision)
         model_s += dt
         for i, (bx, lab, sc) in enumerate(outs):  # a loop over the frames of the batch
             fid = batch.frame_ids[i]

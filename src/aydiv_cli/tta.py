@@ -38,7 +38,7 @@ class TTAResult:
 
 def predict_tta(
     model, cache, builder, classes, device, views: list[View], merge: MergeConfig,
-    batch_size: int = 4, workers: int = 0, views_per_batch: int = 0, amp: bool = False,
+    batch_size: int = 4, workers: int = 0, views_per_batch: int = 0, amp: bool | str = False,
     on_batch=None,
 ) -> TTAResult:  # fmt: skip
     """Predict every frame of `cache` in each view and fuse the views' boxes; `on_batch(k)`

@@ -47,12 +47,14 @@ from aydiv_cli.convert import ensure_split
 from aydiv_cli.data.augment import Augmenter, check_region
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
+from aydiv_cli.environment import write_run_record
 from aydiv_cli.errors import AydivError, DataError, UsageError
 from aydiv_cli.infer import merge_tables, predict_cache
 from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.train import checkpoints as C
+from aydiv_cli.train.amp import amp_policy
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
 from aydiv_cli.train.optim import build_optimizer, build_scheduler
@@ -264,8 +266,8 @@ class Trainer:
         self.optimizer = build_optimizer(self.params, self.cfg)
         self.total_steps = self.cfg.epochs * self.steps_per_epoch
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
-        self.amp = bool(self.cfg.amp and self.device.type == "cuda")
-        self.scaler = torch.amp.GradScaler("cuda") if self.amp else None
+        self.precision = amp_policy(self.cfg.amp, self.device)
+        self.scaler = self.precision.grad_scaler()
         if ctx.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
@@ -291,6 +293,7 @@ class Trainer:
         if ctx.is_main:
             if not opts.resume:
                 self.run_dir.write_preset(loaded)
+            write_run_record(self.run_dir.path)  # environment + command line (run.json)
             tb = self.run_dir.path / "tensorboard"
             self.log = RunLog(self.run_dir.log_file, tb, resume_step)
 
@@ -400,7 +403,7 @@ class Trainer:
             self.log.write(
                 "event", event="resume" if self.opts.resume else "start",
                 global_step=self.global_step, epoch=self.epoch, step=self.step,
-                world_size=ctx.world, device=str(self.device),
+                world_size=ctx.world, device=str(self.device), precision=self.precision.name,
                 steps_per_epoch=self.steps_per_epoch, total_steps=self.total_steps,
             )  # fmt: skip
         if self.opts.resume:
@@ -500,7 +503,7 @@ class Trainer:
         torch.manual_seed(step_seed(cfg.seed, ctx.rank, self.global_step))
         self.model.train()
         batch = batch.to(self.device)
-        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+        with self.precision.autocast():
             out = self.model(batch)
         terms = _loss_terms(out)
         loss = terms["total"]
@@ -583,9 +586,16 @@ class Trainer:
                 "step", epoch=self.epoch + 1, step=self.step, global_step=self.global_step,
                 lr=self.optimizer.param_groups[0]["lr"],
                 frames_per_s=round(self.window.frames_per_s, 3), **self._split(m),
+                **self._gpu_memory(),
             )  # fmt: skip
         self._last_loss = m.get("total", getattr(self, "_last_loss", None))
         self.window = _Means()
+
+    def _gpu_memory(self) -> dict[str, float]:
+        """Peak CUDA memory allocated by this process so far (nothing on the CPU)."""
+        if self.device.type != "cuda":
+            return {}
+        return {"gpu_mem_peak_mb": round(torch.cuda.max_memory_allocated(self.device) / 2**20, 1)}
 
     def _status(self) -> str:
         loss = getattr(self, "_last_loss", None)
@@ -624,7 +634,7 @@ class Trainer:
         with self.out.progress(f"validate epoch {self.epoch}", len(cache), "frames") as bar:
             res = predict_cache(
                 self.module, cache, self.val_builder, self.classes, self.device,
-                self.cfg.val.batch_size, self.opts.workers, idx, self.amp,
+                self.cfg.val.batch_size, self.opts.workers, idx, self.cfg.amp,
                 on_batch=lambda n: bar.advance(n * ctx.world),
                 should_stop=lambda: self.stop.requested is not None,
             )  # fmt: skip
@@ -685,6 +695,7 @@ class Trainer:
             last_val=self.last_val,
             world_size=self.ctx.world,
             rank=self.ctx.rank,
+            extra={"precision": self.precision.name, **self._gpu_memory()},
         )
 
 
