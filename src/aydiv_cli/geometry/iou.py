@@ -200,10 +200,32 @@ def _aligned(a, b, kind: str) -> torch.Tensor:
     return torch.cat(parts) if parts else a.new_zeros(0)
 
 
-def _pairwise_feats(fa, fb, kind: str, la=None, lb=None) -> torch.Tensor:
+def _aabb_half(f: torch.Tensor) -> torch.Tensor:
+    """(N, 2) half extents (x, y) of the axis-aligned rectangle around each rotated box."""
+    c, s = f[:, _C].abs(), f[:, _S].abs()
+    return torch.stack([c * f[:, _HL] + s * f[:, _HW], s * f[:, _HL] + c * f[:, _HW]], 1)
+
+
+def _bev_iou_bound(ga, gb, ha, hb) -> torch.Tensor:
+    """(n, m) upper bound of the BEV IoU: the intersection is at most that of the boxes'
+    axis-aligned rectangles (half extents ha, hb) and at most the smaller area, and
+    I / (S_a + S_b - I) grows with I."""
+    lo = torch.maximum(ga[:, None, _X : _Y + 1] - ha[:, None], gb[None, :, _X : _Y + 1] - hb[None])
+    hi = torch.minimum(ga[:, None, _X : _Y + 1] + ha[:, None], gb[None, :, _X : _Y + 1] + hb[None])
+    ext = (hi - lo).clamp(min=0)
+    sa = 4 * ga[:, _HL] * ga[:, _HW]
+    sb = 4 * gb[:, _HL] * gb[:, _HW]
+    inter = torch.minimum(ext[..., 0] * ext[..., 1], torch.minimum(sa[:, None], sb[None]))
+    return _ratio(inter, sa[:, None], sb[None])
+
+
+def _pairwise_feats(fa, fb, kind: str, la=None, lb=None, above=None) -> torch.Tensor:
     """(N, M) values for all pairs of feature rows; zero where boxes cannot overlap.
 
     `la`, `lb` (optional int labels): pairs with different labels are left at 0.
+    `above` (kind 'bev' only): pairs whose BEV IoU cannot exceed this value (the bound of
+    `_bev_iou_bound`, with a margin of 1e-6 against rounding) are left at 0 too, so
+    `result > above` is exact while the clipping runs only on the pairs that may pass.
     """
     n, m = fa.shape[0], fb.shape[0]
     out = fa.new_zeros(n, m)
@@ -213,6 +235,8 @@ def _pairwise_feats(fa, fb, kind: str, la=None, lb=None) -> torch.Tensor:
     rb = torch.hypot(fb[:, _HL], fb[:, _HW])
     pos_a = (fa[:, _HL] > 0) & (fa[:, _HW] > 0)
     pos_b = (fb[:, _HL] > 0) & (fb[:, _HW] > 0)
+    if above is not None:
+        ha, hb = _aabb_half(fa), _aabb_half(fb)
     cols = min(m, _BLOCK)
     rows = max(1, _BLOCK // cols)
     for r0 in range(0, n, rows):
@@ -229,6 +253,8 @@ def _pairwise_feats(fa, fb, kind: str, la=None, lb=None) -> torch.Tensor:
                 cand &= dz < ga[:, None, _HH] + gb[None, :, _HH]
             if la is not None:
                 cand &= la[r0:r1, None] == lb[None, c0:c1]
+            if above is not None:
+                cand &= _bev_iou_bound(ga, gb, ha[r0:r1], hb[c0:c1]) > above - 1e-6
             ii, jj = cand.nonzero(as_tuple=True)
             for k in range(0, ii.numel(), _KERNEL_CHUNK):
                 i = ii[k : k + _KERNEL_CHUNK]

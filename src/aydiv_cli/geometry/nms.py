@@ -8,7 +8,9 @@ boxes are first tested against all boxes kept so far (one IoU matrix), then the 
 system is solved by whole-vector fixpoint iteration from `keep = not suppressed`: after k
 iterations the first k entries are final, and the first iteration that changes nothing has
 reached the unique solution, so the result equals the greedy one exactly (for the same IoU
-values). Iterations are bounded by the longest suppression chain inside a block.
+values). Iterations are bounded by the longest suppression chain inside a block. The exact
+rotated IoU is computed only for pairs whose cheap upper bound (axis-aligned rectangles
+around the boxes) exceeds the threshold: the decisions are those of the full IoU matrix.
 """
 
 from __future__ import annotations
@@ -57,8 +59,8 @@ def _nms(boxes, scores, labels, iou_threshold, pre_max, post_max, block) -> torc
         if n_kept:
             prev = torch.cat(kept)
             lp = None if lab is None else lab[prev]
-            keep0 = ~(_pairwise_feats(feats[prev], fb, "bev", lp, lb) > thr).any(0)
-        sup = _pairwise_feats(fb, fb, "bev", lb, lb) > thr
+            keep0 = ~(_pairwise_feats(feats[prev], fb, "bev", lp, lb, thr) > thr).any(0)
+        sup = _pairwise_feats(fb, fb, "bev", lb, lb, thr) > thr
         sup = torch.triu(sup, diagonal=1)
         keep = _solve_block(sup, keep0)
         idx = keep.nonzero(as_tuple=True)[0] + s

@@ -3,11 +3,16 @@
 A level's non-empty voxels are indexed by their sorted linear keys `((b*Z + z)*Y + y)*X + x`.
 For a query point, its voxel at that level is the one whose centre is nearest; the candidate
 neighbours are the voxels within +-query_range (x, y, z) of it, looked up all at once with
-`torch.searchsorted` (no loop over points or voxels; queries are processed in chunks only to
-bound memory). Offsets that cannot come within `radius` of any point of the centre voxel are
-dropped up front. Of the found voxels within `radius` metres of the point, the `nsample`
-nearest are kept (Voxel R-CNN keeps the first found in scan order; nearest-first is the same
-set whenever fewer than nsample are in range, and order-independent otherwise).
+one gather from a dense cell -> voxel table of the level (padded by twice the query range, so
+that no bounds test is needed; `torch.searchsorted` over the sorted keys when the table would
+exceed `_DENSE_CELLS`), with no loop over points or voxels; queries are processed in chunks
+only to bound memory. Both lookups find the same voxels. Offsets that cannot come within
+`radius` of any point of the centre voxel are dropped up front. A level remembers its last
+query per (range, radius, nsample) for the same point tensors, so pools that share a level's
+voxels (the LiDAR pool and the F^SFFA pool at the fusion level) search once. Of the found
+voxels within `radius` metres of the point, the `nsample` nearest are kept (Voxel R-CNN
+keeps the first found in scan order; nearest-first is the same set whenever fewer than
+nsample are in range, and order-independent otherwise).
 
 `VoxelQueryPool` is Voxel R-CNN's NeighborVoxelSAModuleMSG: h = ReLU(BN(W_f f_v) + BN(W_p
 (x_v - x_g) / radius)) per (point, voxel) pair, further Linear-BN-ReLU layers, a max over the
@@ -23,6 +28,7 @@ import torch
 from torch import nn
 
 _CHUNK = 1 << 22  # candidate (point, offset) pairs per chunk
+_DENSE_CELLS = 1 << 26  # largest dense lookup table (int32 cells, 256 MiB)
 
 
 @dataclass
@@ -38,6 +44,8 @@ class LevelFeatures:
     voxel_size: tuple[float, float, float]  # original voxel size (x, y, z)
     point_range: tuple[float, ...]
     _keys: tuple[torch.Tensor, torch.Tensor] | None = field(default=None, repr=False)
+    _tables: dict = field(default_factory=dict, repr=False)  # pad -> dense table (shared)
+    _memo: dict = field(default_factory=dict, repr=False)  # last query per parameters (shared)
 
     def with_features(self, features: torch.Tensor) -> LevelFeatures:
         """Same voxels, other features (e.g. F^SFFA at the fusion level); shares the key index."""
@@ -45,7 +53,7 @@ class LevelFeatures:
             features, self.indices, self.centers, self.spatial_shape, self.scale, self.offset,
             self.voxel_size, self.point_range,
         )  # fmt: skip
-        out._keys = self._keys
+        out._keys, out._tables, out._memo = self._keys, self._tables, self._memo
         return out
 
     def linear_keys(self, bzyx: torch.Tensor) -> torch.Tensor:
@@ -58,6 +66,23 @@ class LevelFeatures:
             keys = self.linear_keys(self.indices.long())
             self._keys = torch.sort(keys)
         return self._keys
+
+    def dense_table(self, pad: tuple[int, int, int]):
+        """(table, padded (Z, Y, X), batches) for cells padded by `pad` on each side, or None
+        when the table would exceed `_DENSE_CELLS`. table: flat int32 voxel index, -1 empty."""
+        if pad not in self._tables:
+            idx = self.indices.long()
+            dims = tuple(s + 2 * p for s, p in zip(self.spatial_shape, pad, strict=True))
+            nb = int(idx[:, 0].max()) + 1
+            table = None
+            if nb * dims[0] * dims[1] * dims[2] <= _DENSE_CELLS:
+                table = torch.full((nb * dims[0] * dims[1] * dims[2],), -1, dtype=torch.int32,
+                                   device=idx.device)  # fmt: skip
+                z, y, x = (idx[:, i + 1] + pad[i] for i in range(3))
+                key = ((idx[:, 0] * dims[0] + z) * dims[1] + y) * dims[2] + x
+                table[key] = torch.arange(idx.shape[0], dtype=torch.int32, device=idx.device)
+            self._tables[pad] = None if table is None else (table, dims, nb)
+        return self._tables[pad]
 
     def cell_size(self) -> torch.Tensor:
         """Metric size (x, y, z) of a voxel at this level."""
@@ -90,6 +115,49 @@ def _offsets(level: LevelFeatures, query_range, radius: float, device) -> torch.
     return off[gap <= radius].to(device)
 
 
+def _sorted_lookup(level: LevelFeatures, centre, batch, offs):
+    """A (P, K) lookup: voxel index of each candidate cell (any value where not found), found."""
+    keys, order = level.sorted_keys()
+    shape = torch.tensor(level.spatial_shape, device=centre.device)
+
+    def lookup(s: int, e: int):
+        cand = centre[s:e, None, :] + offs[None]  # (P, K, 3)
+        inb = ((cand >= 0) & (cand < shape)).all(-1)
+        bz = batch[s:e, None].expand(-1, offs.shape[0])
+        key = level.linear_keys(torch.cat([bz[..., None], cand], -1))
+        pos = torch.searchsorted(keys, key.clamp(min=0)).clamp(max=keys.numel() - 1)
+        return order[pos], inb & (keys[pos] == key)
+
+    return lookup
+
+
+def _dense_lookup(level: LevelFeatures, centre, batch, offs, query_range):
+    """The same lookup as `_sorted_lookup` from the level's dense table, or None (too large).
+
+    Centres are clamped to [-r - 1, S + r] per axis (r the query range): a centre outside
+    that has no candidate inside the grid, and neither has the clamped one. The table is
+    padded by 2r + 1 cells on each side, so every clamped candidate is a padded cell."""
+    r = tuple(int(q) for q in reversed(tuple(query_range)))  # (z, y, x)
+    pad = tuple(2 * q + 1 for q in r)
+    dense = level.dense_table(pad)
+    if dense is None:
+        return None
+    table, (dz, dy, dx), nb = dense
+    dev = centre.device
+    lo = -torch.tensor(r, device=dev) - 1
+    hi = torch.tensor(level.spatial_shape, device=dev) + torch.tensor(r, device=dev)
+    c = torch.maximum(torch.minimum(centre, hi), lo) + torch.tensor(pad, device=dev)
+    kc = ((batch.long().clamp(0, nb - 1) * dz + c[:, 0]) * dy + c[:, 1]) * dx + c[:, 2]
+    ko = (offs[:, 0] * dy + offs[:, 1]) * dx + offs[:, 2]
+    in_batch = ((batch >= 0) & (batch < nb))[:, None]
+
+    def lookup(s: int, e: int):
+        vidx = table[kc[s:e, None] + ko[None]].long()
+        return vidx.clamp(min=0), (vidx >= 0) & in_batch[s:e]
+
+    return lookup
+
+
 def query_neighbours(
     level: LevelFeatures,
     xyz: torch.Tensor,
@@ -97,30 +165,33 @@ def query_neighbours(
     query_range,
     radius: float,
     nsample: int,
+    dense: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(point index, voxel index) pairs: each point's nearest `nsample` voxels within `radius`."""
+    """(point index, voxel index) pairs: each point's nearest `nsample` voxels within `radius`.
+
+    `dense=False` forces the sorted-key lookup (the reference the dense table must equal)."""
     dev = xyz.device
     p = xyz.shape[0]
     empty = torch.zeros(0, dtype=torch.long, device=dev)
     if p == 0 or level.indices.shape[0] == 0:
         return empty, empty
-    keys, order = level.sorted_keys()
+    memo_key = (tuple(query_range), float(radius), int(nsample), dense)
+    hit = level._memo.get(memo_key)
+    stamp = (xyz._version, batch._version)
+    if hit is not None and hit[0] is xyz and hit[1] is batch and hit[2] == stamp:
+        return hit[3]
     offs = _offsets(level, query_range, radius, dev)
     k = offs.shape[0]
-    shape = torch.tensor(level.spatial_shape, device=dev)
     centre = level.nearest_index(xyz)
+    lookup = _dense_lookup(level, centre, batch, offs, query_range) if dense else None
+    if lookup is None:
+        lookup = _sorted_lookup(level, centre, batch, offs)
     ns = min(nsample, k)
     out_p, out_v = [], []
     step = max(1, _CHUNK // k)
     for s in range(0, p, step):  # chunks bound memory; each is fully vectorised
         e = min(p, s + step)
-        cand = centre[s:e, None, :] + offs[None]  # (P, K, 3)
-        inb = ((cand >= 0) & (cand < shape)).all(-1)
-        bz = batch[s:e, None].expand(-1, k)
-        key = level.linear_keys(torch.cat([bz[..., None], cand], -1))
-        pos = torch.searchsorted(keys, key.clamp(min=0)).clamp(max=keys.numel() - 1)
-        found = inb & (keys[pos] == key)
-        vidx = order[pos]
+        vidx, found = lookup(s, e)
         d = (level.centers[vidx] - xyz[s:e, None, :].to(level.centers.dtype)).norm(dim=-1)
         ok = found & (d <= radius)
         if ns < k:
@@ -131,7 +202,9 @@ def query_neighbours(
         pi, ki = ok.nonzero(as_tuple=True)
         out_p.append(pi + s)
         out_v.append(vidx[pi, ki])
-    return torch.cat(out_p), torch.cat(out_v)
+    result = torch.cat(out_p), torch.cat(out_v)
+    level._memo[memo_key] = (xyz, batch, stamp, result)
+    return result
 
 
 def _lbr(cin, cout, m):
