@@ -13,7 +13,6 @@ from aydiv_cli.cli.common import (
     CacheDirOpt,
     DeviceOpt,
     JsonOpt,
-    LoaderWorkersOpt,
     SetOpt,
     command,
 )
@@ -43,19 +42,43 @@ ThreadsOpt = Annotated[
         "--threads",
         min=0,
         metavar="N",
-        help="torch CPU threads (0: all cores); 1 keeps CPU runs bit-exact on resume",
+        help="torch CPU threads (0: all cores, or OMP_NUM_THREADS when set)",
+    ),
+]
+DeterministicOpt = Annotated[
+    bool,
+    typer.Option(
+        "--deterministic",
+        metavar=" ",
+        help="one compute thread: bit-exact CPU runs and resumes (spconv's CPU kernels are "
+        "not deterministic with more)",
+    ),
+]
+TrainWorkersOpt = Annotated[
+    str,
+    typer.Option(
+        "--workers",
+        metavar="N|auto",
+        help="DataLoader worker processes (0: in-process; auto: 1 per 8 cores, 1 to 4)",
     ),
 ]
 
 
-def set_threads(n: int) -> None:
-    """spconv's CPU kernels are not deterministic with several threads (and slow down badly
-    on a shared machine), so CPU work defaults to one compute thread; DataLoader workers
-    read and augment frames in parallel."""
-    import torch
+def set_threads(n: int, deterministic: bool = False) -> int:
+    """Torch compute threads (`aydiv_cli.cpu`): n, all cores for 0, one if deterministic."""
+    from aydiv_cli.cpu import set_threads as _set
 
-    if n > 0:
-        torch.set_num_threads(n)
+    return _set(n, deterministic)
+
+
+def parse_workers(text: str) -> int:
+    from aydiv_cli.cpu import loader_workers
+
+    if text == "auto":
+        return loader_workers(None)
+    if not text.isdigit():
+        raise UsageError(f"--workers {text!r}: expected a number >= 0 or auto")
+    return int(text)
 
 
 ResumeOpt = Annotated[
@@ -87,8 +110,9 @@ def train(
     resume: ResumeOpt = False,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
-    workers: LoaderWorkersOpt = 2,
-    threads: ThreadsOpt = 1,
+    workers: TrainWorkersOpt = "auto",
+    threads: ThreadsOpt = 0,
+    deterministic: DeterministicOpt = False,
     max_steps: Annotated[
         int | None,
         typer.Option(
@@ -98,7 +122,16 @@ def train(
             help="stop (resumably) once N steps are done in total; the schedule is unchanged",
         ),
     ] = None,
-    max_minutes: MaxMinutesOpt = None,
+    max_minutes: Annotated[
+        float | None,
+        typer.Option(
+            "--max-minutes",
+            min=0.0,
+            metavar="M",
+            help="size train.steps from a short probe so that the whole schedule (annealing "
+            "and validation included) fits M minutes, and stop (resumably) at M minutes",
+        ),
+    ] = None,
     json_mode: JsonOpt = False,
 ) -> None:
     """Train a detector: checkpoints, metrics.jsonl and validation in the run directory.
@@ -112,7 +145,10 @@ def train(
     from aydiv_cli.train.engine import train as run_training
 
     quiet_library_warnings()
-    set_threads(threads)
+    if deterministic and threads > 1:
+        raise UsageError(f"--deterministic runs one compute thread; drop --threads {threads}")
+    set_threads(threads, deterministic)
+    n_workers = parse_workers(workers)
     out = Output(json_mode)
     if preset is None and not resume:
         raise UsageError("give --preset NAME|FILE (or --resume with --out of an existing run)")
@@ -137,12 +173,16 @@ def train(
         cache_dir=cache_dir,
         resume=resume,
         device=device,
-        workers=workers,
+        workers=n_workers,
         max_steps=max_steps,
         max_minutes=max_minutes,
         json_mode=json_mode,
         preset_ref=ref,
     )
+    if max_minutes is not None and not resume:
+        from aydiv_cli.train.schedule import size_to_budget
+
+        loaded = size_to_budget(loaded, opts, out, max_minutes)
     summary = run_training(loaded, opts, out)
     if summary.rank != 0:
         if summary.stopped == "interrupted":
@@ -162,7 +202,7 @@ def train(
     if summary.stopped in ("max_steps", "budget"):
         out.info(
             f"stopped ({summary.stopped.replace('_', ' ')}) at step {summary.global_step} of "
-            f"{summary.steps_per_epoch * summary.epochs}; continue with: aydiv train --out "
+            f"{summary.total_steps}; continue with: aydiv train --out "
             f"{summary.run} --resume"
         )
 
@@ -174,7 +214,7 @@ def _table(s) -> Table:
     best = f"{s.best['name']} {s.best['value']:.4f} (epoch {s.best['epoch']})" if s.best else "-"
     t.add_row(
         f"{s.epoch}/{s.epochs}",
-        f"{s.global_step}/{s.steps_per_epoch * s.epochs}",
+        f"{s.global_step}/{s.total_steps}",
         f"{s.frames_per_s:.2f}",
         str(s.skipped_steps),
         best,

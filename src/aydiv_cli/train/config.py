@@ -75,6 +75,12 @@ class ValidationConfig(_Section):
 class TrainConfig(_Section):
     seed: int = Field(0, ge=0, description="seeds data order, augmentation and model init")
     epochs: int = Field(80, ge=1)
+    steps: int | None = Field(
+        None,
+        ge=1,
+        description="total optimiser steps of the schedule instead of whole epochs (the last "
+        "epoch may be partial); null: epochs x steps per epoch",
+    )
     batch_size: int = Field(
         4, ge=1, description="global batch (all processes together; must divide by them)"
     )

@@ -53,6 +53,7 @@ from aydiv_cli.model.batch import collate
 from aydiv_cli.model.detector import build_detector
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.train import checkpoints as C
+from aydiv_cli.train import schedule as S
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
 from aydiv_cli.train.optim import build_optimizer, build_scheduler
@@ -100,6 +101,7 @@ class TrainSummary:
     last_val: dict | None
     world_size: int
     rank: int = 0
+    total_steps: int = 0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -262,7 +264,8 @@ class Trainer:
         self.module = self.model
         self.params = [q for q in self.model.parameters() if q.requires_grad]
         self.optimizer = build_optimizer(self.params, self.cfg)
-        self.total_steps = self.cfg.epochs * self.steps_per_epoch
+        self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)  # train.steps or epochs
+        self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
         self.amp = bool(self.cfg.amp and self.device.type == "cuda")
         self.scaler = torch.amp.GradScaler("cuda") if self.amp else None
@@ -413,7 +416,7 @@ class Trainer:
             if self.val_pending and not self._validate():
                 self._save()
                 return self._finish("interrupted", started, frames_done)
-            while self.epoch < cfg.epochs:
+            while self.epoch < self.epochs:
                 if self._stop_reason(started):
                     break
                 sampler = EpochBatchSampler(
@@ -428,8 +431,8 @@ class Trainer:
                     pin_memory=self.device.type == "cuda",
                     prefetch_factor=2 if self.opts.workers else None,
                 )
-                title = f"epoch {self.epoch + 1}/{cfg.epochs}"
-                with out.progress(title, len(sampler) * B, "frames") as bar:
+                title = f"epoch {self.epoch + 1}/{self.epochs}"
+                with out.progress(title, (self._epoch_len() - self.step) * B, "frames") as bar:
                     t_last = time.perf_counter()
                     for batch in loader:
                         self._train_step(batch)
@@ -440,7 +443,7 @@ class Trainer:
                         frames_done += B
                         self.step += 1
                         self.global_step += 1
-                        end_of_epoch = self.step == self.steps_per_epoch
+                        end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
                             self._log_window()
                         bar.advance(B, status=self._status())
@@ -449,7 +452,7 @@ class Trainer:
                         if self._stop_reason(started):
                             break
                     del loader
-                if self.step < self.steps_per_epoch:  # stopped inside the epoch
+                if self.step < self._epoch_len():  # stopped inside the epoch
                     stopped = self._stop_reason(started) or "interrupted"
                     self._save()
                     break
@@ -461,14 +464,18 @@ class Trainer:
                 self._save(epoch_file=self._epoch_due())
             else:
                 stopped = "completed"
-            if stopped == "completed" and self.epoch < cfg.epochs:
+            if stopped == "completed" and self.epoch < self.epochs:
                 stopped = self._stop_reason(started) or "interrupted"
                 self._save()
         return self._finish(stopped, started, frames_done)
 
     def _epoch_due(self) -> bool:
         every = self.cfg.checkpoint.every
-        return self.epoch % every == 0 or self.epoch == self.cfg.epochs
+        return self.epoch % every == 0 or self.epoch == self.epochs
+
+    def _epoch_len(self) -> int:
+        """Steps of the current epoch (the last one of a `train.steps` run may be partial)."""
+        return S.epoch_steps(self.cfg, self.steps_per_epoch, self.epoch)
 
     def _stop_reason(self, started: float) -> str | None:
         """Why to stop now (the same answer on every rank), or None."""
@@ -605,14 +612,14 @@ class Trainer:
         if not self.opts.json_mode:
             total = m.get("total", float("nan"))
             self.out.info(
-                f"epoch {self.epoch}/{self.cfg.epochs}: loss {total:.4f}, "
+                f"epoch {self.epoch}/{self.epochs}: loss {total:.4f}, "
                 f"{frames / max(seconds, 1e-9):.1f} frames/s, {seconds:.0f} s"
             )
         self.epoch_means = _Means()
         every = self.cfg.val.every
         self.val_pending = bool(
             self.val_cache is not None and every and
-            (self.epoch % every == 0 or self.epoch == self.cfg.epochs)
+            (self.epoch % every == 0 or self.epoch == self.epochs)
         )  # fmt: skip
 
     # -- validation -------------------------------------------------------------------------
@@ -676,7 +683,7 @@ class Trainer:
             step=self.step,
             global_step=self.global_step,
             steps_per_epoch=self.steps_per_epoch,
-            epochs=self.cfg.epochs,
+            epochs=self.epochs,
             seconds=time.perf_counter() - started,
             frames=frames,
             skipped_steps=self.skipped,
@@ -685,6 +692,7 @@ class Trainer:
             last_val=self.last_val,
             world_size=self.ctx.world,
             rank=self.ctx.rank,
+            total_steps=self.total_steps,
         )
 
 

@@ -9,9 +9,38 @@ import torch
 from aydiv_cli.train.config import TrainConfig
 
 
+def _undecorated(cls, name: str):
+    """`cls.name` without torch's dynamo decorators (which import torch._dynamo, seconds of
+    start-up, on first use), or as it is where this torch has none."""
+    fn = getattr(cls, name)
+    return getattr(fn, "__wrapped__", fn)
+
+
+def _eager(base: type[torch.optim.Optimizer]) -> type[torch.optim.Optimizer]:
+    """`base` with the same update, state and state_dict, for eager use only: torch wraps
+    `step`, `zero_grad`, `add_param_group` and the state_dict methods in dynamo guards
+    that import torch._dynamo (most of the start-up before the first step); aydiv never
+    compiles, so the undecorated methods are called (the step under no_grad, as torch's
+    wrapper does)."""
+    opt = torch.optim.Optimizer
+    step = _undecorated(base, "step")
+
+    def eager_step(self, closure=None):
+        with torch.no_grad():
+            return step(self, closure)
+
+    methods = {n: _undecorated(opt, n) for n in
+               ("add_param_group", "zero_grad", "state_dict", "load_state_dict")}  # fmt: skip
+    return type(base.__name__, (base,), {"step": eager_step, **methods})
+
+
+AdamW = _eager(torch.optim.AdamW)
+Adam = _eager(torch.optim.Adam)
+
+
 def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     o = cfg.optimizer
-    cls = torch.optim.AdamW if o.name == "adamw" else torch.optim.Adam
+    cls = AdamW if o.name == "adamw" else Adam
     return cls(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
 
 
