@@ -41,7 +41,9 @@ Adam = _eager(torch.optim.Adam)
 def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     o = cfg.optimizer
     cls = AdamW if o.name == "adamw" else Adam
-    return cls(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+    # foreach: one multi-tensor update instead of a Python loop over the parameters (the
+    # same values; torch defaults to the loop on CPU)
+    return cls(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, foreach=True)
 
 
 def build_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: int):
