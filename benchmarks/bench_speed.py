@@ -282,6 +282,35 @@ def _spawn(args, tree: str, threads: int, path: Path | None) -> dict | None:
     return rec
 
 
+def _startup(args, tree: str, path: Path | None, tmp: Path) -> dict | None:
+    """`aydiv train --max-steps 1` in a fresh process: wall seconds before the first step
+    (the whole run minus the engine's own `seconds`) and the process's CPU seconds."""
+    import resource
+
+    out = tmp / f"startup-{tree}-{time.monotonic_ns()}"
+    flags = ["--deterministic"] if tree == "change" else ["--threads", "1"]
+    cmd = [sys.executable, "-m", "aydiv_cli", "train", "--preset", args.preset, "--out", str(out),
+           "--cache-dir", str(args.cache_dir), "--max-steps", "1", "--workers", "0",
+           "--set", "train.val.every=0", "--json", *flags]  # fmt: skip
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if path is not None:
+        env["PYTHONPATH"] = str(path)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if res.returncode:
+        print(f"{tree} start-up run failed: {res.stderr[-2000:]}", file=sys.stderr)
+        return None
+    doc = json.loads(res.stdout)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    rec = {"kind": "startup", "tree": tree, "preset": args.preset, "wall_s": wall,
+           "before_first_step_s": wall - doc["seconds"], "cpu_s": cpu}  # fmt: skip
+    emit(rec)
+    return rec
+
+
 def _summary(recs: list[dict]) -> dict:
     def med(key):
         vals = [r[key] for r in recs if key in r]
@@ -316,6 +345,8 @@ def main(argv=None) -> int:
     ap.add_argument("--flops", action="store_true", help="count the step's FLOPs")
     ap.add_argument("--cache-dir", type=Path, default=Path("aydiv-data/cache"))
     ap.add_argument("--timeout", type=float, default=1200)
+    ap.add_argument("--startup", action="store_true",
+                    help="time `aydiv train --max-steps 1` start-up instead of steps")  # fmt: skip
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--tree", default="change", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -327,6 +358,18 @@ def main(argv=None) -> int:
     runs: dict[tuple[str, int], list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = _link_tree(args.base, Path(tmp)) if args.base else None
+        if args.startup:
+            got: dict[str, list[dict]] = {}
+            for _ in range(args.rounds):
+                for tree, p in ((("base", path),) if path else ()) + (("change", None),):
+                    rec = _startup(args, tree, p, Path(tmp))
+                    if rec:
+                        got.setdefault(tree, []).append(rec)
+            for tree, recs in got.items():
+                emit({"kind": "startup_summary", "tree": tree, "rounds": len(recs),
+                      **{k: statistics.median(r[k] for r in recs)
+                         for k in ("wall_s", "before_first_step_s", "cpu_s")}})  # fmt: skip
+            return 0
         for _ in range(args.rounds):
             if path is not None:
                 rec = _spawn(args, "base", args.base_threads, path)

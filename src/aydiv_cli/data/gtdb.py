@@ -75,7 +75,7 @@ class GTDatabase:
         path = Path(path)
         try:
             meta = json.loads((path / "meta.json").read_text())
-            t = pq.read_table(path / "objects.parquet")
+            t = pq.ParquetFile(path / "objects.parquet").read()  # (read_table: +pandas import)
         except (OSError, ValueError, pa.ArrowException) as e:
             raise DataError(f"{path}: unreadable ground-truth database ({e})") from None
         col = {n: t.column(n).to_numpy(zero_copy_only=False) for n in t.column_names}
