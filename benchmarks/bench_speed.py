@@ -34,14 +34,8 @@ import tempfile
 import time
 from pathlib import Path
 
-VARIANTS = {
-    "full": [],
-    "lidar": [
-        "model.image_backbone.name=none",
-        "model.fusion.name=none",
-        "model.roi_fusion.name=none",
-    ],
-}
+sys.path.insert(0, str(Path(__file__).parent))
+from benchkit import VARIANTS  # noqa: E402
 
 # Part name -> (module path, attribute path) of what is wrapped by the timer, in a tree of
 # either commit (missing attributes are skipped).

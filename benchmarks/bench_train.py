@@ -34,16 +34,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from benchkit import fit_epochs  # noqa: E402
+from benchkit import VARIANTS, fit_epochs  # noqa: E402
 
-VARIANTS = {
-    "full": [],
-    "lidar": [
-        "model.image_backbone.name=none",
-        "model.fusion.name=none",
-        "model.roi_fusion.name=none",
-    ],
-}
 CLASSES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
 BANDS = ("[0, 30)", "[30, 50)", "[50, +inf)")
 

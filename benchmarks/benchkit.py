@@ -8,6 +8,17 @@ from typing import Any
 
 import torch
 
+#: benchmark variants: the preset's AYDIV model, and LiDAR-only (the same model without
+#: image backbone, SFFA and roi_fusion)
+VARIANTS = {
+    "full": [],
+    "lidar": [
+        "model.image_backbone.name=none",
+        "model.fusion.name=none",
+        "model.roi_fusion.name=none",
+    ],
+}
+
 
 def best_time(fn: Callable[[], Any], device: str, repeat: int) -> tuple[float, Any]:
     """Seconds of the fastest of `repeat` calls after one warm-up (CUDA synchronised), and
