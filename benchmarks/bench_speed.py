@@ -4,6 +4,7 @@
     python benchmarks/bench_speed.py --base /tmp/base --rounds 5          # synth-tiny, full
     python benchmarks/bench_speed.py --base /tmp/base --variant lidar --preset synth
     python benchmarks/bench_speed.py --parts --threads 1                   # this tree only
+    python benchmarks/bench_speed.py --base /tmp/base --startup --rounds 3  # start-up
 
 Each measurement runs in a fresh child process (`--child`), alternating this tree and the
 base tree (ABAB...) so that a busy shared machine slows both alike; the base tree is put
@@ -248,6 +249,7 @@ def peak_gflops(threads: int) -> float:
 
 def _link_tree(base: Path, where: Path) -> Path:
     """A folder whose aydiv_cli / aydiv_stages / aydiv_presets are the base tree's."""
+    where.mkdir(parents=True, exist_ok=True)
     for name, target in (("aydiv_cli", "src/aydiv_cli"), ("aydiv_stages", "stages"),
                          ("aydiv_presets", "presets")):  # fmt: skip
         (where / name).symlink_to((base / target).resolve())
@@ -328,6 +330,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", choices=sorted(VARIANTS), default="full")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--base", type=Path, help="a worktree of the base commit, run side by side")
+    ap.add_argument("--change", type=Path,
+                    help="a worktree of the change (default: the installed aydiv)")  # fmt: skip
     ap.add_argument("--threads", type=int, action="append",
                     help="torch threads (0: all cores); repeatable; default 1 and 0")  # fmt: skip
     ap.add_argument("--base-threads", type=int, default=1,
@@ -351,11 +355,12 @@ def main(argv=None) -> int:
     threads = args.threads or [1, 0]
     runs: dict[tuple[str, int], list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        path = _link_tree(args.base, Path(tmp)) if args.base else None
+        path = _link_tree(args.base, Path(tmp) / "base") if args.base else None
+        mine = _link_tree(args.change, Path(tmp) / "change") if args.change else None
         if args.startup:
             got: dict[str, list[dict]] = {}
             for _ in range(args.rounds):
-                for tree, p in ((("base", path),) if path else ()) + (("change", None),):
+                for tree, p in ((("base", path),) if path else ()) + (("change", mine),):
                     rec = _startup(args, tree, p, Path(tmp))
                     if rec:
                         got.setdefault(tree, []).append(rec)
@@ -370,7 +375,7 @@ def main(argv=None) -> int:
                 if rec:
                     runs.setdefault(("base", args.base_threads), []).append(rec)
             for n in threads:
-                rec = _spawn(args, "change", n, None)
+                rec = _spawn(args, "change", n, mine)
                 if rec:
                     runs.setdefault(("change", n), []).append(rec)
     sums = {}
