@@ -195,14 +195,15 @@ def run_child(args) -> dict:
         "train_frames_per_s": cfg.batch_size / statistics.median(times),
         "losses": losses,
     }
-    if args.flops:
-        rec["step_flops"] = flops = _flops(lambda: step(batches[0], 0))
-        rec["achieved_gflops"] = flops / statistics.median(times) / 1e9
     if args.parts:
         n = len(times)
         parts = {k: v / n for k, v in sorted(timer.seconds.items(), key=lambda kv: -kv[1])}
         parts["rest_of_forward"] = statistics.mean(cpu) - sum(parts.values())
         rec["parts_s_per_step"] = parts
+    if args.flops:
+        rec["step_flops"] = flops = _flops(lambda: step(batches[0], 0))
+        rec["achieved_gflops"] = flops / statistics.median(times) / 1e9
+        rec["gflops_per_cpu_s"] = flops / statistics.median(cpu) / 1e9  # per busy core
     if args.infer_frames:
         rec["infer_frames_per_s"] = _infer(model, loaded, args, torch)
     return rec
@@ -232,19 +233,21 @@ def _infer(model, loaded, args, torch) -> float:
     return n / (time.perf_counter() - t)
 
 
-def peak_gflops(threads: int) -> float:
+def peak_gflops(threads: int) -> tuple[float, float]:
+    """A 2048^3 float32 matmul: best GFLOP/s of 5 by wall time, and per CPU second."""
     import torch
 
     torch.set_num_threads(threads or os.cpu_count())
     a = torch.randn(2048, 2048)
     b = torch.randn(2048, 2048)
     a @ b
-    best = float("inf")
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(5):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         a @ b
         best = min(best, time.perf_counter() - t)
-    return 2 * 2048**3 / best / 1e9
+        best_cpu = min(best_cpu, time.process_time() - c)
+    return 2 * 2048**3 / best / 1e9, 2 * 2048**3 / best_cpu / 1e9
 
 
 def _link_tree(base: Path, where: Path) -> Path:
@@ -313,7 +316,7 @@ def _summary(recs: list[dict]) -> dict:
         return statistics.median(vals) if vals else None
 
     keys = ("s_per_step", "cpu_s_per_step", "train_frames_per_s", "infer_frames_per_s",
-            "data_s_per_step", "achieved_gflops", "step_flops")  # fmt: skip
+            "data_s_per_step", "achieved_gflops", "gflops_per_cpu_s", "step_flops")  # fmt: skip
     out = {k: med(k) for k in keys}
     if "parts_s_per_step" in recs[0]:
         names = recs[0]["parts_s_per_step"]
@@ -398,7 +401,9 @@ def main(argv=None) -> int:
             "max_loss_diff": diff,
         })  # fmt: skip
     for n in sorted(set(threads) | ({args.base_threads} if args.base else set())):
-        emit({"kind": "peak", "threads": n or os.cpu_count(), "matmul_gflops": peak_gflops(n)})
+        wall, per_cpu = peak_gflops(n)
+        emit({"kind": "peak", "threads": n or os.cpu_count(), "matmul_gflops": wall,
+              "matmul_gflops_per_cpu_s": per_cpu})  # fmt: skip
     return 0
 
 

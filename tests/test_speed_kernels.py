@@ -71,36 +71,3 @@ def test_bounded_bev_iou_decides_like_the_full_iou_matrix(seed):
         got = _pairwise_feats(f, f, "bev", None, None, thr)
         assert torch.equal(got > thr, full > thr)
         assert (full > thr).sum() > n  # the case has suppressing pairs
-
-
-def test_voxel_query_pool_gradients_equal_torch_amax():
-    from aydiv_cli.model.voxel_query import VoxelQueryPool
-
-    gen = torch.Generator().manual_seed(3)
-    level = _random_level(gen, fill=0.5)
-    xyz = torch.rand(300, 3, generator=gen) * torch.tensor([9.0, 9.0, 2.5])
-    batch = torch.randint(0, 2, (300,), generator=gen)
-    torch.manual_seed(0)
-    pool = VoxelQueryPool(3, [8, 8], (1, 1, 1), 1.2, 6).train()
-    feats = level.features.clone().requires_grad_()
-    lvl = level.with_features(feats)
-
-    def reference():  # the pool's forward with torch's scatter_reduce amax
-        pi, vi = query_neighbours(lvl, xyz, batch, pool.query_range, pool.radius, pool.nsample)
-        f = pool.feat_in(lvl.features)[vi]
-        h = pool.mlp(torch.relu(f + pool.pos_in((lvl.centers[vi] - xyz[pi]) / pool.radius)))
-        pooled = xyz.new_zeros(300, 8).scatter_reduce(
-            0, pi[:, None].expand(-1, 8), h, reduce="amax", include_self=True
-        )
-        return pool.out(pooled)
-
-    grads = []
-    for fn in (reference, lambda: pool(lvl, xyz, batch)):
-        pool.zero_grad()
-        feats.grad = None
-        out = fn()
-        (out * torch.linspace(-1, 1, 8)).sum().backward()
-        grads.append([out.detach(), feats.grad, *(p.grad for p in pool.parameters())])
-    assert grads[0][1].abs().sum() > 0
-    for a, b in zip(*grads, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -207,30 +207,6 @@ def query_neighbours(
     return result
 
 
-class _NeighbourMax(torch.autograd.Function):
-    """Max over each point's pairs, from 0: (pairs, C) -> (P, C), by `scatter_reduce`.
-
-    The backward routes each output's gradient to the pairs equal to it (`h == max`): what
-    torch's amax backward gives, without its tie counting (several times slower on the
-    CPU), which matters only for ties. Ties at 0 get no gradient either way after the
-    preceding ReLU, and ties above 0 (two neighbours with identical features) are the only
-    difference: both get the whole gradient instead of half each."""
-
-    @staticmethod
-    def forward(ctx, h: torch.Tensor, pi: torch.Tensor, p: int) -> torch.Tensor:
-        index = pi[:, None].expand(-1, h.shape[1])
-        pooled = h.new_zeros(p, h.shape[1]).scatter_reduce(
-            0, index, h, reduce="amax", include_self=True
-        )
-        ctx.save_for_backward(h, pi, pooled)
-        return pooled
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        h, pi, pooled = ctx.saved_tensors
-        return grad.index_select(0, pi) * (h == pooled.index_select(0, pi)), None, None
-
-
 def _lbr(cin, cout, m):
     return [nn.Linear(cin, cout, bias=False), nn.BatchNorm1d(cout, eps=1e-3, momentum=m), nn.ReLU()]
 
@@ -266,7 +242,9 @@ class VoxelQueryPool(nn.Module):
             rel = (level.centers[vi] - xyz[pi]) / self.radius
             h = torch.relu(f + self.pos_in(rel))
             h = self.mlp(h)
-            pooled = _NeighbourMax.apply(h, pi, p)  # allocated in h's dtype (autocast)
+            pooled = h.new_zeros(p, h.shape[1]).scatter_reduce(  # h's dtype (autocast)
+                0, pi[:, None].expand(-1, h.shape[1]), h, reduce="amax", include_self=True
+            )
         else:
             pooled = level.features.new_zeros(p, self.mid_channels)
         return self.out(pooled)
