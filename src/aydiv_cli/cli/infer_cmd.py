@@ -70,7 +70,7 @@ def infer(
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,
-    threads: ThreadsOpt = 0,
+    threads: ThreadsOpt = 1,
     batch_size: Annotated[
         int | None,
         typer.Option("--batch-size", min=1, metavar="N", help="default: the preset's infer"),
