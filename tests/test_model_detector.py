@@ -19,8 +19,11 @@ from aydiv_cli.model.config import ModelConfig
 from aydiv_cli.model.detector import LOSS_NAMES, Detector, build_detector
 
 BACKBONES = ["gcfat", "gcvit", "swinv2", "conv"]
-# toy sizes for the image backbones (the preset's gcfat config is dropped when the name changes)
-_TOY_TRANSFORMER = "{embed_dim: 8, depths: [1, 2], heads: 2, window: 4, out_channels: 16}"
+# toy sizes for the image backbones (the preset's gcfat config is dropped when the name changes);
+# no stochastic depth: a dropped block would get no gradient by chance
+_TOY_TRANSFORMER = (
+    "{embed_dim: 8, depths: [1, 2], heads: 2, window: 4, out_channels: 16, drop_path: 0.0}"
+)
 TOY = {
     "gcvit": _TOY_TRANSFORMER,
     "swinv2": _TOY_TRANSFORMER,

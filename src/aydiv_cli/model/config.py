@@ -198,6 +198,7 @@ class RCNNLossWeights(_Section):
     cls: float = 1.0
     reg: float = 1.0
     corner: float = 1.0
+    dir: float = Field(1.0, description="the RoI direction logit's BCE (roi_head.direction)")
 
 
 class RoIHeadConfig(_Section):
@@ -218,6 +219,15 @@ class RoIHeadConfig(_Section):
     sampler: RoISamplerConfig = Field(default_factory=RoISamplerConfig)
     loss_weights: RCNNLossWeights = Field(default_factory=RCNNLossWeights)
     smooth_l1_beta: float = Field(1.0 / 9.0, gt=0)
+    direction: bool = Field(
+        True,
+        description="a direction logit per RoI (the GT points opposite to the RoI; the box is "
+        "turned by pi where it is > 0), trained on RoIs turned by pi at random "
+        "(model.roi_direction); false: the RPN's direction bin alone decides the heading",
+    )
+    direction_flip: float = Field(
+        0.5, ge=0, le=1, description="share of training RoIs turned by pi (direction only)"
+    )
     score_thresh: float = Field(0.1, ge=0, le=1, description="drop detections below")
     nms_iou: float = Field(0.1, gt=0, le=1, description="final rotated NMS after refinement")
     nms_per_class: bool = Field(False, description="Voxel R-CNN: class-agnostic final NMS")

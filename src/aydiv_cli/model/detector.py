@@ -45,7 +45,7 @@ from aydiv_cli.model.rpn import RPNHead
 from aydiv_cli.model.voxel_query import LevelFeatures
 from aydiv_cli.model.voxelize import voxelize
 
-LOSS_NAMES = ("rpn_cls", "rpn_box", "rpn_dir", "rcnn_cls", "rcnn_reg", "rcnn_corner")
+LOSS_NAMES = ("rpn_cls", "rpn_box", "rpn_dir", "rcnn_cls", "rcnn_reg", "rcnn_corner", "rcnn_dir")
 
 
 class Detector(nn.Module):

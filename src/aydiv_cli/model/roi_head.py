@@ -20,7 +20,8 @@ fill the ratio), background drawn with replacement when short.
 Confidence: BCE to clamp((IoU - 0.25) / 0.5, 0, 1) of the RoI with its GT (Voxel R-CNN's
 `roi_iou` target; the paper's "IoU-guided" score). Box: residuals of the GT in the RoI's
 canonical frame (heading flipped into [-pi/2, pi/2]), smooth-L1, plus the corner loss of the
-decoded box, both over foreground RoIs with IoU >= fg_thresh.
+decoded box, both over foreground RoIs with IoU >= fg_thresh. With `direction` (default) the
+box branch gives one more output, the direction logit of `model.roi_direction`.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from aydiv_cli.geometry import batched_rotated_nms, iou3d, rotated_nms
-from aydiv_cli.model import box_coder
+from aydiv_cli.model import box_coder, roi_direction
 from aydiv_cli.model.config import RoIHeadConfig
 from aydiv_cli.model.interfaces import CameraBatch, RoIFusion, RoIFusionStage
 from aydiv_cli.model.losses import corner_loss, smooth_l1
@@ -110,7 +111,7 @@ class RoIHead(nn.Module):
             cin = c
         self.shared_fc = nn.Sequential(*shared)
         self.cls_layers = self._branch(cin, cfg.cls_fc, 1, m)
-        self.reg_layers = self._branch(cin, cfg.reg_fc, 7, m)
+        self.reg_layers = self._branch(cin, cfg.reg_fc, 7 + int(cfg.direction), m)
         nn.init.normal_(self.reg_layers[-1].weight, mean=0.0, std=0.001)
         nn.init.zeros_(self.reg_layers[-1].bias)
 
@@ -176,6 +177,8 @@ class RoIHead(nn.Module):
             out["gt"].append(gt_of[sel])
             out["iou"].append(max_iou[sel])
         res = {k: torch.stack(v) for k, v in out.items()}
+        if self.cfg.direction:
+            res["rois"] = roi_direction.turn_some(res["rois"], self.cfg.direction_flip)
         iou = res["iou"]
         res["reg_valid"] = iou >= sc.fg_thresh
         lo, hi = sc.cls_bg_thresh, sc.cls_fg_thresh
@@ -222,21 +225,23 @@ class RoIHead(nn.Module):
         return self.roi_fusion(lidar, image)
 
     def forward(self, rois, levels, image_level=None, image_features=None, cameras=None):
-        """rois (B, K, 7) -> cls logits (B, K), box residuals (B, K, 7), extras."""
+        """rois (B, K, 7) -> cls logits (B, K), box residuals (B, K, 7 + direction), extras."""
         b, k = rois.shape[:2]
         fused, extras = self.pooled_features(rois, levels, image_level, image_features, cameras)
         x = self.shared_fc(fused.reshape(fused.shape[0], -1))
         cls = self.cls_layers(x).view(b, k)
-        reg = self.reg_layers(x).view(b, k, 7)
+        reg = self.reg_layers(x).view(b, k, -1)
         return cls, reg, extras
 
     def decode(self, reg: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
-        """Refined boxes (..., 7) from residuals w.r.t. each RoI's canonical frame."""
+        """Refined boxes (..., 7) from residuals w.r.t. each RoI's canonical frame (and
+        turned by pi where a direction logit, reg's 8th channel, says so)."""
         local_anchor = torch.cat([torch.zeros_like(rois[..., :3]), rois[..., 3:6],
                                   torch.zeros_like(rois[..., 6:])], -1)  # fmt: skip
-        local = box_coder.decode(reg, local_anchor)
+        local = box_coder.decode(reg[..., :7], local_anchor)
         boxes = from_canonical(local, rois)
-        return torch.cat([boxes[..., :6], box_coder.wrap_angle(boxes[..., 6:])], -1)
+        boxes = torch.cat([boxes[..., :6], box_coder.wrap_angle(boxes[..., 6:])], -1)
+        return roi_direction.apply(boxes, reg[..., 7]) if reg.shape[-1] > 7 else boxes
 
     def loss(self, cls, reg, targets):
         cfg = self.cfg
@@ -249,7 +254,7 @@ class RoIHead(nn.Module):
                                   torch.zeros_like(rois[..., 6:])], -1)  # fmt: skip
         reg_t = box_coder.encode(local_gt, local_anchor)
         reg_t = torch.where(fg[..., None], reg_t, torch.zeros_like(reg_t))
-        reg_loss = smooth_l1(reg, reg_t, cfg.smooth_l1_beta).sum(-1)
+        reg_loss = smooth_l1(reg[..., :7], reg_t, cfg.smooth_l1_beta).sum(-1)
         reg_loss = (reg_loss * fg).sum() / n_fg
         if fg.any():
             pred_boxes = self.decode(reg[fg], rois[fg])
@@ -261,8 +266,13 @@ class RoIHead(nn.Module):
             "rcnn_cls": cls_loss * w.cls,
             "rcnn_reg": reg_loss * w.reg,
             "rcnn_corner": corner * w.corner,
+            "rcnn_dir": reg.sum() * 0,
         }
         stats = {"rcnn_fg": fg.sum().float() / fg.shape[0], "rcnn_iou": targets["iou"].mean()}
+        if cfg.direction:
+            args = (reg[..., 7], gt[..., 6], rois[..., 6], fg)
+            losses["rcnn_dir"] = roi_direction.loss(*args) * w.dir
+            stats["rcnn_dir_acc"] = roi_direction.accuracy(*args)
         return losses, stats
 
     @torch.no_grad()
