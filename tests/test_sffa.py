@@ -107,7 +107,7 @@ def test_only_cameras_that_see_a_voxel_contribute():
 
 def test_matches_the_formula_for_one_sample():
     """neighbourhood 1: F = W_o RMSNorm(ReLU(q k / sqrt(d)) v) with k, v the pixel's feature."""
-    m = _sffa(neighbourhood=1)
+    m = _sffa(neighbourhood=1, mlp=False)
     xyz = torch.tensor([[10.0, 0.0, 0.0]])  # projects to (31.5, 15.5): between cells 7, 8 / 3, 4
     feats = torch.randn(1, 8)
     image = torch.randn(2, 2, 6, 8, 16)
@@ -172,7 +172,7 @@ def test_matches_a_direct_implementation_with_heads_and_neighbourhoods():
     """Projected keys / values per sample, attention per head: the same numbers."""
     from aydiv_cli.model.projection import project_to_cameras, sample_image_features
 
-    m = _sffa(heads=2, neighbourhood=3, spacing=0.7)
+    m = _sffa(heads=2, neighbourhood=3, spacing=0.7, mlp=False)
     xyz, batch = _voxels()
     feats, image, cams = torch.randn(6, 8), torch.randn(2, 2, 6, 8, 16), _cameras()
     out, vis = m(feats, xyz, batch, image, cams)

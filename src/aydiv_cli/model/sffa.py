@@ -9,7 +9,10 @@ For each voxel (centre in the augmented ego frame of its sample):
    every camera that sees the centre (`sample_image_features`): T = cameras * K keys;
 3. one-head (configurable) attention with the voxel feature as the query and the gathered
    image features as keys / values, with `ReLU(q k^T / sqrt(d))` in place of the softmax:
-   `F^SFFA = W_o RMSNorm(sum_j ReLU(q k_j / sqrt(d)) v_j)`.
+   `F^SFFA = W_o RMSNorm(sum_j ReLU(q k_j / sqrt(d)) v_j)`;
+4. (`mlp`, default on) the MLP the paper shares with the block after GDA, in that block's
+   pre-norm residual form: `F^SFFA + MLP(LN(F^SFFA))` (Linear, GELU, Linear; hidden width
+   `mlp_ratio` x out_channels).
 
 Readings where the paper is silent: the RMSNorm normalises the attended values (as the LN in
 GDA's `LN(alpha v)`), which also supplies the scale a softmax would have given; the ReLU
@@ -19,7 +22,10 @@ neighbourhood (so the attention knows where a sample lies relative to the projec
 samples of cameras that do not see the voxel, and neighbourhood samples that fall outside
 the real image, are masked out (weight exactly 0); `W_o` has no bias, so a voxel that no
 camera sees gets exactly zero features and `visible = False` (it is also skipped: only
-visible voxels are computed). No gradient flows through the projection geometry.
+visible voxels are computed, the MLP included). No gradient flows through the projection
+geometry. "Shares" is read as the same layer form as GCFAT's post-GDA MLP, not tied
+weights: tying would force SFFA's channels to equal an image stage's, and that MLP works on
+image tokens while this one works on voxel-aligned features.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import torch
 from pydantic import Field
 from torch import nn
 
+from aydiv_cli.model.image.common import Mlp
 from aydiv_cli.model.interfaces import CameraBatch, Fusion
 from aydiv_cli.model.projection import (
     neighbourhood_offsets,
@@ -54,6 +61,11 @@ class SFFAConfig(StageConfig):
         4, ge=1, description="sparse-CNN level whose non-empty voxels SFFA fuses (1..4)"
     )
     eps: float = Field(1e-6, gt=0, description="RMSNorm epsilon")
+    mlp: bool = Field(
+        True,
+        description="F + MLP(LN(F)) after the attention (the paper's MLP shared with GDA's block)",
+    )
+    mlp_ratio: float = Field(4.0, gt=0, description="MLP hidden width / out_channels")
 
 
 class RMSNorm(nn.Module):
@@ -89,6 +101,11 @@ class SFFA(Fusion):
         nn.init.trunc_normal_(self.pos, std=0.02)
         self.norm = RMSNorm(cfg.dim, cfg.eps)
         self.out = nn.Linear(cfg.dim, cfg.out_channels, bias=False)
+        self.mlp = None
+        if cfg.mlp:
+            c = cfg.out_channels
+            self.mlp_norm = nn.LayerNorm(c)
+            self.mlp = Mlp(c, max(1, round(c * cfg.mlp_ratio)))
 
     def forward(
         self,
@@ -128,5 +145,8 @@ class SFFA(Fusion):
         af = torch.einsum("mht,mtc->mhc", a, f)
         attended = torch.einsum("mhc,hdc->mhd", af, self.v.weight.view(h, d, -1))
         attended = (attended + a.sum(-1, keepdim=True) * self.v.bias.view(h, d)).reshape(M, h * d)
-        out = out.index_copy(0, idx, self.out(self.norm(attended)).to(out.dtype))
+        fused = self.out(self.norm(attended))
+        if self.mlp is not None:
+            fused = fused + self.mlp(self.mlp_norm(fused))
+        out = out.index_copy(0, idx, fused.to(out.dtype))
         return out, visible

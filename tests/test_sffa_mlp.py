@@ -1,0 +1,37 @@
+"""SFFA's closing MLP (the paper's MLP shared with the block after GDA): F + MLP(LN(F)) on the
+attended features of the voxels a camera sees, switchable from the preset's fusion config."""
+
+from __future__ import annotations
+
+import torch
+from test_sffa import _cameras, _sffa, _voxels
+
+from aydiv_cli.config import loader
+from aydiv_cli.model.detector import build_detector
+
+
+def test_mlp_follows_the_attention_and_unseen_voxels_stay_zero():
+    plain, with_mlp = _sffa(mlp=False), _sffa()
+    assert plain.mlp is None and with_mlp.mlp is not None
+    assert with_mlp.mlp.fc1.out_features == 48  # 4 x out_channels 12
+    with_mlp.load_state_dict(plain.state_dict(), strict=False)  # the attention's weights
+    xyz, batch = _voxels()
+    feats, image = torch.randn(6, 8), torch.randn(2, 2, 6, 8, 16)
+    base, vis = plain(feats, xyz, batch, image, _cameras())
+    out, vis2 = with_mlp(feats, xyz, batch, image, _cameras())
+    assert torch.equal(vis, vis2)
+    ref = base[vis] + with_mlp.mlp(with_mlp.mlp_norm(base[vis]))
+    torch.testing.assert_close(out[vis], ref, atol=1e-6, rtol=1e-6)
+    assert (out[vis] - base[vis]).abs().max() > 1e-3  # the MLP changes the features
+    assert torch.count_nonzero(out[~vis]) == 0
+    out.square().sum().backward()
+    assert with_mlp.mlp.fc1.weight.grad.abs().sum() > 0
+
+
+def test_switchable_from_the_preset():
+    on = build_detector(loader.load("synth-tiny"))
+    off = build_detector(loader.load("synth-tiny", ["model.fusion.config.mlp=false"]))
+    assert on.fusion.mlp is not None and off.fusion.mlp is None
+    c = 16  # synth-tiny's SFFA out_channels
+    extra = on.parameter_counts()["fusion"] - off.parameter_counts()["fusion"]
+    assert extra == 2 * c + (c * 4 * c + 4 * c) + (4 * c * c + c)  # LN, fc1, fc2
