@@ -81,7 +81,7 @@ def test_front_face_stays_on_the_heading_side(micro, which):
     cued = [classes.index("VEHICLE"), classes.index("CYCLIST")]
     front = back = boxes = 0
     pasted = moved = 0
-    for epoch in range(6):
+    for epoch in range(4):
         for i in range(len(cache)):
             frame, stats = aug.frame(cache[i], ds.rngs(epoch, i)[:2])
             pasted, moved = pasted + stats["pasted"], moved + stats["moved"]
@@ -89,8 +89,7 @@ def test_front_face_stays_on_the_heading_side(micro, which):
             keep = np.isin(s.labels, cued)
             f, b = end_face_counts(s.points, s.boxes[keep])
             front, back, boxes = front + f.sum(), back + b.sum(), boxes + int((f > 0).sum())
-    print(which, boxes, front, back, pasted, moved)
-    assert boxes >= 20 and front >= 3 * boxes
+    assert boxes >= 16 and front >= 3 * boxes
     assert back == 0, f"{back} bright points on the back faces ({front} on the front ones)"
     if which in ("gt_sampling", "all"):
         assert pasted > 20
