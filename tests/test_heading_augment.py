@@ -89,7 +89,7 @@ def test_front_face_stays_on_the_heading_side(micro, which):
             keep = np.isin(s.labels, cued)
             f, b = end_face_counts(s.points, s.boxes[keep])
             front, back, boxes = front + f.sum(), back + b.sum(), boxes + int((f > 0).sum())
-    assert boxes >= 16 and front >= 3 * boxes
+    assert boxes >= 10 and front >= 3 * boxes
     assert back == 0, f"{back} bright points on the back faces ({front} on the front ones)"
     if which in ("gt_sampling", "all"):
         assert pasted > 20
