@@ -27,6 +27,7 @@ LIDAR_ONLY = [
     "model.image_backbone.name=none",
     "model.fusion.name=none",
     "model.roi_fusion.name=none",
+    "model.roi_head.direction=true",
 ]
 STEPS = 60
 CUED = (0, 2)  # VEHICLE, CYCLIST: the classes with a retro-reflective front face

@@ -220,7 +220,7 @@ class RoIHeadConfig(_Section):
     loss_weights: RCNNLossWeights = Field(default_factory=RCNNLossWeights)
     smooth_l1_beta: float = Field(1.0 / 9.0, gt=0)
     direction: bool = Field(
-        True,
+        False,
         description="a direction logit per RoI (the GT points opposite to the RoI; the box is "
         "turned by pi where it is > 0), trained on RoIs turned by pi at random "
         "(model.roi_direction); false: the RPN's direction bin alone decides the heading",

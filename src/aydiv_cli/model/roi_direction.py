@@ -13,6 +13,11 @@ opposite to the RoI (heading difference > pi/2), trained by BCE over the foregro
 give it both answers to learn from, a share `direction_flip` of the sampled training RoIs is
 turned by pi (same box, same IoU, the grid traversed backwards); at inference a box whose
 logit is > 0 is turned by pi after refinement.
+
+Measured (benchmarks/results/heading-synth-tiny.jsonl): trained alone on 4 frames under world
+augmentation it learns the direction in 40 steps (tests/test_heading_learning.py), but in the
+complete synth-tiny training (full model, 64 frames, default augmentation, 512 steps) its
+loss stayed at ln 2 and held-out APH / AP at 0.53: off by default (`roi_head.direction`).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ fill the ratio), background drawn with replacement when short.
 Confidence: BCE to clamp((IoU - 0.25) / 0.5, 0, 1) of the RoI with its GT (Voxel R-CNN's
 `roi_iou` target; the paper's "IoU-guided" score). Box: residuals of the GT in the RoI's
 canonical frame (heading flipped into [-pi/2, pi/2]), smooth-L1, plus the corner loss of the
-decoded box, both over foreground RoIs with IoU >= fg_thresh. With `direction` (default) the
+decoded box, both over foreground RoIs with IoU >= fg_thresh. With `direction` (off by default) the
 box branch gives one more output, the direction logit of `model.roi_direction`.
 """
 
