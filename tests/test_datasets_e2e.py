@@ -141,6 +141,12 @@ def test_kitti_synthetic_end_to_end(tmp_path):
     doc, _ = pipeline(tmp_path, "kitti", tmp_path / "kitti", "training",
                       ("--source-dir", tmp_path / "kitti"))  # fmt: skip
     check_kitti_files(doc, ["000000", "000001"])
+    # an ensemble (here of one run with itself) writes the same KITTI submission layout
+    pred, out = doc["files"]["predictions"], tmp_path / "ens" / "val.parquet"
+    ens = aydiv("ensemble", "--pred", pred, "--pred", pred, "--out", out, "--format", "kitti",
+                "--preset", tmp_path / "run" / "preset.yaml", "--source-dir", tmp_path / "kitti",
+                "--cache-dir", tmp_path / "cache", "--json")  # fmt: skip
+    check_kitti_files(json.loads(ens.stdout), ["000000", "000001"])
 
 
 def _add_ring_jpegs(log: Path) -> None:

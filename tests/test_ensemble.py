@@ -113,7 +113,7 @@ def test_a_file_that_is_not_predictions_is_one_line_exit_1(tmp_path):
     "fmt, message",
     [
         ("av2", "class 'VEHICLE' is not an Argoverse 2"),
-        ("kitti", "results need the preset's calibration"),
+        ("kitti", "needs --preset (and --source-dir)"),
     ],
 )
 def test_submission_formats_refused_before_any_work(tmp_path, fmt, message):

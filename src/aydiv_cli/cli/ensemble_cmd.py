@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, command
+from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
 from aydiv_cli.cli.merge_opts import FormatOpt, MergeIouOpt, MergeOpt, merge_config
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
@@ -36,6 +36,22 @@ def ensemble(
     merge: MergeOpt = None,
     merge_iou: MergeIouOpt = None,
     fmt: FormatOpt = "parquet",
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            "-p",
+            metavar="NAME|FILE",
+            help="--format kitti: the preset of the runs (the KITTI source and eval camera)",
+        ),
+    ] = None,
+    overrides: SetOpt = None,
+    source_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
+        ),
+    ] = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     json_mode: JsonOpt = False,
 ) -> None:
@@ -46,19 +62,19 @@ def ensemble(
     from aydiv_cli.boxfusion import MergeConfig
     from aydiv_cli.outputs import check_format, write_format
     from aydiv_cli.predictions import write_predictions
-    from aydiv_cli.submission import FrameInfo
+    from aydiv_cli.submission import FrameInfo, frame_info
 
     out = Output(json_mode)
-    if fmt == "kitti":
+    if fmt == "kitti" and preset is None:
         raise UsageError(
-            "aydiv ensemble --format kitti: KITTI results need the preset's calibration; "
-            "write the ensemble as parquet and score it with aydiv eval --pred"
+            "aydiv ensemble --format kitti needs --preset (and --source-dir): KITTI results are "
+            "placed with the preset's camera and the KITTI calib files"
         )
     cfg = merge_config(MergeConfig(), merge, merge_iou)
     w = E.parse_weights(weights, len(pred))
     members = E.read_members(pred)
     classes = E.member_classes(members[0])
-    check_format(fmt, classes)
+    check_format(fmt, classes, source_dir)
     import aydiv_cli.geometry  # noqa: F401  (imported before the merge is timed)
     import aydiv_cli.infer  # noqa: F401
 
@@ -68,6 +84,13 @@ def ensemble(
     frames = None
     if fmt != "parquet":
         frames = FrameInfo(E.frame_meta_from_cache(cache_dir, meta, table))
+    if fmt == "kitti":
+        from aydiv_cli.cache import FrameCache, split_dir
+        from aydiv_cli.config import loader
+
+        loaded = loader.load(preset, overrides or [])
+        cache = FrameCache(split_dir(cache_dir, meta["dataset"], meta["split"]))
+        frames = frame_info(fmt, frames.meta, cache, loaded, meta["split"], source_dir)
     write_predictions(out_file, table, meta)
     written = {
         "predictions": str(out_file),
