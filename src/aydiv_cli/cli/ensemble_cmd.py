@@ -9,7 +9,13 @@ import typer
 from rich.table import Table
 
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
-from aydiv_cli.cli.merge_opts import FormatOpt, MergeIouOpt, MergeOpt, merge_config
+from aydiv_cli.cli.merge_opts import (
+    FormatOpt,
+    MergeIouOpt,
+    MergeOpt,
+    SourceDirOpt,
+    merge_config,
+)
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
 
@@ -46,12 +52,7 @@ def ensemble(
         ),
     ] = None,
     overrides: SetOpt = None,
-    source_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
-        ),
-    ] = None,
+    source_dir: SourceDirOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     json_mode: JsonOpt = False,
 ) -> None:

@@ -22,6 +22,7 @@ from aydiv_cli.cli.merge_opts import (
     FormatOpt,
     MergeIouOpt,
     MergeOpt,
+    SourceDirOpt,
     merge_config,
     tta_report,
     tta_table,
@@ -80,12 +81,7 @@ def infer(
     ] = None,
     merge: MergeOpt = None,
     merge_iou: MergeIouOpt = None,
-    source_dir: Annotated[
-        Path | None,
-        typer.Option(
-            "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
-        ),
-    ] = None,
+    source_dir: SourceDirOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -16,6 +17,12 @@ FormatOpt = Annotated[
         metavar="parquet|waymo|av2|kitti",
         help="also write a leaderboard submission beside the predictions Parquet: waymo .bin "
         "(Objects protobuf), av2 .feather, kitti folder of label_2-style .txt",
+    ),
+]
+SourceDirOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--source-dir", metavar="DIR", help="--format kitti: the KITTI folder (calib files)"
     ),
 ]
 MergeOpt = Annotated[
