@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 LAYERS: list[tuple[str, list[str]]] = [
-    ("base", ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli"]),
+    ("base", ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli.content_hash", "aydiv_cli"]),
     (
         "primitives",
         [
@@ -26,10 +26,12 @@ LAYERS: list[tuple[str, list[str]]] = [
             "aydiv_cli.device",
             "aydiv_cli.rundir",
             "aydiv_cli.depthmap",
+            "aydiv_cli.safe_names",
+            "aydiv_cli.cpu",
         ],
     ),
     ("frames and stage specs", ["aydiv_cli.frames", "aydiv_cli.config"]),
-    ("cache", ["aydiv_cli.cache"]),
+    ("cache and value checks", ["aydiv_cli.cache", "aydiv_cli.validate"]),
     ("contracts", ["aydiv_cli.contracts"]),
     (
         "building blocks",
@@ -39,13 +41,16 @@ LAYERS: list[tuple[str, list[str]]] = [
             "aydiv_cli.metrics",
             "aydiv_cli.sources",
             "aydiv_cli.synth",
-            "aydiv_cli.data.config",
-            "aydiv_cli.train.config",
             "aydiv_cli.viz",
+            "aydiv_cli.boxfusion",
+            "aydiv_cli.convert_outcome",
         ],
     ),
+    ("box-fusion users", ["aydiv_cli.views", "aydiv_cli.ensemble"]),
+    ("run environment", ["aydiv_cli.environment"]),
     ("testing", ["aydiv_cli.testing"]),
     ("stages", ["aydiv_stages"]),
+    ("section configs", ["aydiv_cli.data.config", "aydiv_cli.train.config"]),
     ("preset", ["aydiv_cli.preset"]),
     ("depth inputs", ["aydiv_cli.depth.maps"]),
     ("samples", ["aydiv_cli.model.batch"]),
@@ -56,9 +61,12 @@ LAYERS: list[tuple[str, list[str]]] = [
         "work on a cache",
         ["aydiv_cli.convert", "aydiv_cli.predict", "aydiv_cli.evaluate"],
     ),
+    ("test-time augmentation", ["aydiv_cli.tta"]),
     ("depth jobs", ["aydiv_cli.depth.build", "aydiv_cli.depth.evaluate", "aydiv_cli.depth.train"]),
     ("training", ["aydiv_cli.train"]),
     ("inference", ["aydiv_cli.infer"]),
+    ("submissions", ["aydiv_cli.submission"]),
+    ("output formats", ["aydiv_cli.outputs"]),
     ("ablation", ["aydiv_cli.ablate"]),
     ("cli", ["aydiv_cli.cli"]),
     ("entry point", ["aydiv_cli.__main__"]),
@@ -153,6 +161,8 @@ def check_tree(repo: Path) -> list[Violation]:
     found = []
     for module, (source, path) in sources.items():
         found += check_module(module, source, path)
+        if component(module) is None:
+            continue
         parts = module.split(".")
         for i in range(1, len(parts)):
             parent = ".".join(parts[:i])

@@ -44,7 +44,7 @@ def test_upward_sideways_and_stage_imports_are_violations():
     assert check_module("aydiv_cli.infer", "from aydiv_cli.predict import predict_cache\n") == []
     cache_imports_preset = "from aydiv_cli.preset import loader\n"
     (v, *_) = check_module("aydiv_cli.cache.reader", cache_imports_preset)
-    assert "'cache' -> 'preset'" in v.why
+    assert v.why == "layer 'cache and value checks' -> 'preset'"
     stage = "from aydiv_stages.roi_fusion.vga import VGA\n"
     assert check_module("aydiv_cli.model.roi_head", stage)[0].why == "the framework imports a stage"
     sideways = "from aydiv_cli.metrics.waymo import evaluate_waymo\n"  # peers in one layer

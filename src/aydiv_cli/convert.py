@@ -7,8 +7,12 @@ unit's frames are deterministic the result equals an uninterrupted run. Units ru
 or in `workers` spawned processes, each writing its own shard atomically; the parent
 records finished shards in the manifest under its lock.
 
-Every frame passes `sanitize_frame`: non-finite points are dropped and counted (one
-warning naming the frame), non-finite boxes are a data error.
+Every frame passes `sanitize_frame` (`aydiv_cli.validate.check_frame`): non-finite points
+are dropped and counted (one warning naming the frame); a value that cannot be right (a
+non-rigid pose, a singular intrinsic, a box size <= 0, a point beyond `max_point_range`)
+fails the frame, or under `--on-error skip` drops it. A unit with anything skipped keeps
+the frames that converted but is recorded with `skipped` (file, reason) in the manifest, so
+a rerun converts it again (the file may have been repaired) instead of calling it done.
 """
 
 from __future__ import annotations
@@ -21,17 +25,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from aydiv_cli import registry
 from aydiv_cli.cache import FrameCache, open_split, split_dir, write_shard
 from aydiv_cli.cache.manifest import Manifest
 from aydiv_cli.cache.units import SplitFill, UnitResult, run_units
+from aydiv_cli.cache.verify import damaged_units, stamp_written
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.source import OnError, SourceStage
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.frames import Frame
 from aydiv_cli.preset.loader import LoadedPreset
+from aydiv_cli.safe_names import path_component
+from aydiv_cli.validate import DEFAULT_MAX_POINT_RANGE, ValueProblem, check_frame
 
 UNLABELLED = "(unlabelled)"
 
@@ -47,16 +51,24 @@ class SplitSummary:
     units_already_complete: int = 0
     nonfinite_points: int = 0
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    skipped_units: dict[str, list[dict[str, str]]] = field(default_factory=dict)
+    units_planned: int = 0
+    units_this_run: list[str] = field(default_factory=list)
+    frames_new: int = 0
     seconds: float = 0.0
     complete: bool = False
 
     def add(self, r: UnitResult) -> None:
+        self.units_done += 1
+        self.units_this_run.append(r.unit)
+        self.frames_new += r.record.get("frames", 0)
         self.nonfinite_points += r.nonfinite_points
         self.skipped.extend(r.skipped)
 
     def totals_from(self, manifest: Manifest) -> None:
         """Frames, points and boxes of the whole split, this run's shards and earlier ones."""
         self.complete = manifest.complete
+        self.skipped_units = manifest.skipped_units
         self.frames = manifest.num_frames
         self.points = sum(s.get("points", 0) for s in manifest.shards.values())
         self.boxes = Counter()
@@ -74,6 +86,7 @@ class SplitSummary:
             "units_already_complete": self.units_already_complete,
             "nonfinite_points_dropped": self.nonfinite_points,
             "skipped": [{"file": f, "reason": r} for f, r in self.skipped],
+            "skipped_units": self.skipped_units,
             "seconds": round(self.seconds, 3),
             "complete": self.complete,
         }
@@ -99,19 +112,9 @@ def source_identity(loaded: LoadedPreset, limit: int | None) -> dict[str, Any]:
     return {"source": ident, "source_hash": hashlib.sha256(blob).hexdigest()[:16]}
 
 
-def sanitize_frame(frame: Frame) -> tuple[Frame, int]:
-    """Drop non-finite points (returned count); reject non-finite or negative-size boxes."""
-    finite = np.isfinite(frame.points).all(axis=1)
-    dropped = int((~finite).sum())
-    if dropped:
-        frame.points = frame.points[finite]
-    b = frame.boxes
-    if len(b):
-        if not np.isfinite(b.params).all():
-            raise DataError(f"frame {frame.frame_id}: a box has a non-finite value")
-        if (b.params[:, 3:6] < 0).any():
-            raise DataError(f"frame {frame.frame_id}: a box has a negative size")
-    return frame, dropped
+def sanitize_frame(frame: Frame, max_point_range: float = DEFAULT_MAX_POINT_RANGE):
+    """(frame, non-finite points dropped); ValueProblem for a value that cannot be right."""
+    return frame, check_frame(frame, max_point_range)
 
 
 def make_source(
@@ -121,7 +124,13 @@ def make_source(
 
 
 def _convert_unit(
-    source: SourceStage, split: str, unit: str, limit: int | None, out_dir: Path, tick=None
+    source: SourceStage,
+    split: str,
+    unit: str,
+    limit: int | None,
+    out_dir: Path,
+    tick=None,
+    max_point_range: float = DEFAULT_MAX_POINT_RANGE,
 ) -> UnitResult:
     result = UnitResult(unit, {})
     points, boxes = 0, Counter()
@@ -129,7 +138,12 @@ def _convert_unit(
     def frames():
         nonlocal points
         for frame in source.frames(split, unit, limit=limit):
-            frame, dropped = sanitize_frame(frame)
+            try:
+                frame, dropped = sanitize_frame(frame, max_point_range)
+            except ValueProblem as e:
+                where = f"{source.name} {split} unit {unit} frame {frame.frame_id}"
+                source.problem(where, str(e))
+                continue
             if dropped:
                 result.nonfinite_points += dropped
                 result.warnings.append(
@@ -148,18 +162,24 @@ def _convert_unit(
     result.record.update(points=points, boxes=dict(sorted(boxes.items())))
     result.skipped = list(source.skipped)
     source.skipped.clear()
+    if result.skipped:  # not done: a rerun retries the unit (see Manifest.shard_ok)
+        result.record["skipped"] = [{"file": f, "reason": r} for f, r in result.skipped]
     return result
 
 
-def _unit_state(name: str, config, source_dir, on_error, split: str, out_dir: str):
-    """Per process: the preset's source stage (from its resolved config), with where it writes."""
-    source = registry.create("source", name, config, source_dir=source_dir, on_error=on_error)
-    return source, split, Path(out_dir)
+def _unit_state(
+    resolved: dict, source_dir, on_error, split: str, out_dir: str, max_point_range: float
+):
+    """Per process: a source stage built from the resolved preset, with where it writes."""
+    from aydiv_cli.preset.loader import load_resolved
+
+    source = make_source(load_resolved(resolved, "preset"), source_dir, on_error)
+    return source, split, Path(out_dir), max_point_range
 
 
 def _unit_job(state, unit: str, tick) -> UnitResult:
-    source, split, out_dir = state
-    return _convert_unit(source, split, unit, None, out_dir, tick)
+    source, split, out_dir, max_point_range = state
+    return _convert_unit(source, split, unit, None, out_dir, tick, max_point_range)
 
 
 def convert_split(
@@ -173,6 +193,7 @@ def convert_split(
     limit: int | None = None,
     segments: list[str] | None = None,
     on_error: OnError = "fail",
+    max_point_range: float = DEFAULT_MAX_POINT_RANGE,
 ) -> SplitSummary:
     t0 = time.perf_counter()
     source = make_source(loaded, source_dir, on_error)
@@ -183,6 +204,8 @@ def convert_split(
     out_dir = split_dir(cache_dir, loaded.preset.dataset.name, split)
     summary = SplitSummary(split, str(out_dir))
     units = source.units(split)
+    for u in units:  # unit names become shard file names
+        path_component(u.name, f"{source.name} work unit of split {split!r}", source.source_dir)
     source_order = [u.name for u in units]
     if segments:
         wanted = set(segments)
@@ -199,6 +222,7 @@ def convert_split(
             left -= u.frames if u.frames is not None else left
         units = capped
     planned = [u.name for u in units]  # the whole split, whichever machine converts it
+    summary.units_planned = len(planned)
     i, n = shard
     units = units[i::n]
 
@@ -212,14 +236,14 @@ def convert_split(
         "units": planned,
         "unit_order": source_order,
     }
-    fill = SplitFill(out_dir, init, [u.name for u in units])
+    names = [u.name for u in units]
+    fill = SplitFill(out_dir, init, names, recheck=damaged_units, stamp=stamp_written)
     pending = set(fill.todo)
     todo = [u for u in units if u.name in pending]
     summary.units_already_complete = fill.units_already_complete
 
     def record(result: UnitResult) -> None:
         fill.record(result, out)
-        summary.units_done = fill.units_done
         summary.add(result)
 
     known = all(u.frames is not None for u in todo)
@@ -230,12 +254,13 @@ def convert_split(
         if limit is not None:  # the cap runs through the units in order, one at a time
             left = limit
             for u in todo:
-                result = _convert_unit(source, split, u.name, left, out_dir, bar.advance)
+                result = _convert_unit(
+                    source, split, u.name, left, out_dir, bar.advance, max_point_range
+                )
                 record(result)
                 left -= result.record["frames"]
         else:
-            spec = loaded.resolved["source"]
-            state = (spec["name"], spec["config"], source_dir, on_error, split, str(out_dir))
+            state = (loaded.resolved, source_dir, on_error, split, str(out_dir), max_point_range)
             names = [u.name for u in todo]
             run_units(names, _unit_job, _unit_state, state, workers, bar, record)
     summary.totals_from(fill.manifest())
@@ -249,7 +274,8 @@ def ensure_split(
     """The cache of `split` (`cache.open_split`). The one explicit path that converts on the way
     to training, inference, evaluation or depth: a generative source (synth, no source
     directory) is generated when missing; for real data the error names the `aydiv convert`
-    command to run, and nothing is converted."""
+    command to run, and nothing is converted. A damaged cache is not a missing one: its
+    checksum error (with its rebuild command) propagates."""
     path = split_dir(cache_dir, loaded.preset.dataset.name, split)
     cache = open_split(cache_dir, loaded.preset.dataset.name, split)
     if cache is not None:

@@ -29,6 +29,7 @@ from aydiv_cli.preset.loader import LoadedPreset
 __all__ = [
     "Curve",
     "FrameCameras",
+    "Inputs",
     "MetricResult",
     "MetricStage",
     "cameras_from_cache",
@@ -36,9 +37,11 @@ __all__ = [
     "evaluate",
     "evaluate_cache",
     "gt_from_cache",
+    "load_inputs",
     "metric_stage",
     "resolve_split",
     "score_file",
+    "score_inputs",
 ]
 
 
@@ -110,40 +113,65 @@ class Scored(NamedTuple):
     predictions: int  # boxes scored
 
 
-def score_file(
+class Inputs(NamedTuple):
+    """What `load_inputs` reads: the predictions and their ground truth."""
+
+    predictions: BoxTable
+    predictions_metadata: dict[str, str]
+    predictions_path: str
+    gt: BoxTable
+    gt_source: str
+    cache: FrameCache | None  # the cache split the ground truth comes from, if any
+    split: str | None  # its split name
+
+
+def load_inputs(
     loaded: LoadedPreset | None,
     stage: MetricStage,
     pred: Path,
     cache: FrameCache | Callable[[str], FrameCache] | None = None,
     gt: Path | None = None,
     split: str | None = None,
-) -> Scored:
-    """Score a predictions file: against `gt` (reference-format Parquet) or else the ground
-    truth of the preset's cache split `split`: `cache`, or `cache(split name)` once the
+) -> Inputs:
+    """Read a predictions file and its ground truth: `gt` (reference-format Parquet) or else
+    that of the preset's cache split `split`: `cache`, or `cache(split name)` once the
     predictions are read (the caller opens it, e.g. with `convert.ensure_split`: evaluating
-    never converts data). The document is what `aydiv eval` writes to metrics.json:
-    `result.to_json()` plus its `inputs`."""
+    never converts data)."""
     classes = loaded.preset.dataset.classes if loaded is not None else stage.labels()
-    predictions, pred_meta = read_predictions(pred, classes)
+    predictions, meta = read_predictions(pred, classes)
     if gt is not None:
-        result = evaluate(loaded, read_reference_gt(gt), predictions, stage=stage)
-        gt_source, cache_split = str(gt), None
+        return Inputs(predictions, meta, str(pred), read_reference_gt(gt), str(gt), None, None)
+    if cache is None:
+        raise ValueError("load_inputs needs the cache of the evaluated split or a gt file")
+    cache_split = resolve_split(loaded, split)
+    if callable(cache):
+        cache = cache(cache_split)
+    gt_table = gt_from_cache(cache)
+    return Inputs(predictions, meta, str(pred), gt_table, str(cache.path), cache, cache_split)
+
+
+def score_file(loaded: LoadedPreset | None, stage: MetricStage, *where, **kw) -> Scored:
+    """Score a predictions file: `score_inputs` of `load_inputs(loaded, stage, *where, **kw)`."""
+    return score_inputs(loaded, stage, load_inputs(loaded, stage, *where, **kw))
+
+
+def score_inputs(loaded: LoadedPreset | None, stage: MetricStage, inputs: Inputs) -> Scored:
+    """Score what `load_inputs` read. The document is what `aydiv eval` writes to
+    metrics.json: `result.to_json()` plus its `inputs`."""
+    predictions, cache = inputs.predictions, inputs.cache
+    if cache is None:
+        result = evaluate(loaded, inputs.gt, predictions, stage=stage)
     else:
-        cache_split = resolve_split(loaded, split)
-        if cache is None:
-            raise ValueError("score_file needs the cache of the evaluated split or a gt file")
-        if callable(cache):
-            cache = cache(cache_split)
-        result = evaluate_cache(loaded, cache, predictions, stage=stage, pred_source=str(pred))
-        gt_source = str(cache.path)
+        check_frames(inputs.gt, predictions, f"the cache {cache.path}", inputs.predictions_path)
+        result = stage.evaluate(inputs.gt, predictions, _cameras_for(stage, cache, predictions))
     doc = result.to_json()
     doc["inputs"] = {
-        "predictions": str(pred),
-        "predictions_metadata": pred_meta,
-        "ground_truth": gt_source,
+        "predictions": inputs.predictions_path,
+        "predictions_metadata": inputs.predictions_metadata,
+        "ground_truth": inputs.gt_source,
         "preset": loaded.preset.name if loaded else None,
         "preset_hash": loaded.hash if loaded else None,
-        "split": cache_split,
+        "split": inputs.split,
         "metric_config": stage.config.model_dump(mode="json"),
     }
     return Scored(result, doc, len(predictions))

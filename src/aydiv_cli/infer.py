@@ -19,8 +19,10 @@ import torch
 from aydiv_cli.atomic import atomic_path
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.console import Output
+from aydiv_cli.model.batch import SampleBuilder
 from aydiv_cli.predict import InferResult, predict_cache
 from aydiv_cli.predictions import BoxTable
+from aydiv_cli.preset import loader
 from aydiv_cli.preset.loader import LoadedPreset
 from aydiv_cli.rundir import RunDir
 
@@ -43,6 +45,7 @@ class RunInference:
     checkpoint_state: dict
     predictions: Path
     device: torch.device
+    tta: object | None = None  # tta.TTAResult when views beside the original ran
 
 
 def infer_run(
@@ -55,20 +58,28 @@ def infer_run(
     device: str = "auto",
     workers: int = 2,
     batch_size: int | None = None,
+    tta: str | None = None,
+    merge=None,
+    overrides: list[str] | tuple[str, ...] = (),
 ) -> RunInference:
     """Predict a split (default: the preset's eval split) with a trained run's weights (default:
-    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT)."""
+    best.pt, else last.pt) and write the predictions Parquet (default: RUN/predictions/SPLIT).
+    `tta`: a views spec (default: the preset's `infer.tta.views`), `merge`: a
+    `boxfusion.MergeConfig` (default: `infer.tta.merge`). `overrides` (`--set`) change the
+    run's preset for this inference only, e.g. `model.roi_head.post.score_thresh=0.3`; an
+    override that changes the model's shape makes the checkpoint not fit (one line naming the
+    modules)."""
     from aydiv_cli import evaluate as M
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.device import resolve_device
     from aydiv_cli.errors import UsageError
     from aydiv_cli.model import checkpoints as C
-    from aydiv_cli.model.batch import SampleBuilder
     from aydiv_cli.model.build import build_detector
     from aydiv_cli.predictions import write_predictions
-    from aydiv_cli.preset import loader
+    from aydiv_cli.tta import passes, predict_tta
+    from aydiv_cli.views import parse_views
 
-    loaded = loader.load_run(rundir)
+    loaded = loader.load_run(rundir, overrides)
     p = loaded.preset
     if p.model is None:
         raise UsageError(f"{rundir.preset_file}: the preset has no model section")
@@ -86,11 +97,23 @@ def infer_run(
     model.to(dev)
     builder = SampleBuilder.for_split(loaded, cache_dir, cache_split)
     bs = batch_size or p.infer.batch_size
-    with out.progress(f"infer {cache_split}", len(cache), "frames") as bar:
-        res = predict_cache(
-            model, cache, builder, list(p.dataset.classes), dev, bs, workers,
-            amp=p.train.amp, on_batch=bar.advance,
-        )  # fmt: skip
+    tcfg = p.infer.tta
+    views = parse_views(tcfg.views if tta is None else tta)
+    merge = merge or tcfg.merge
+    n_pass = passes(len(views), tcfg.views_per_batch) if len(views) > 1 else 1
+    with out.progress(f"infer {cache_split}", len(cache) * n_pass, "frames") as bar:
+        done_tta = None
+        if len(views) > 1:
+            done_tta = predict_tta(
+                model, cache, builder, list(p.dataset.classes), dev, views, merge, bs, workers,
+                tcfg.views_per_batch, p.train.amp, bar.advance,
+            )  # fmt: skip
+            res = done_tta.result
+        else:
+            res = predict_cache(
+                model, cache, builder, list(p.dataset.classes), dev, bs, workers,
+                amp=p.train.amp, on_batch=bar.advance,
+            )  # fmt: skip
     target = target or rundir.predictions(role)
     meta = {
         "preset": p.name,
@@ -99,9 +122,16 @@ def infer_run(
         "checkpoint_epoch": ckpt.get("epoch"),
         "checkpoint_step": ckpt.get("global_step"),
         "split": cache_split,
+        "dataset": p.dataset.name,
+        "classes": ",".join(p.dataset.classes),
     }
+    if done_tta is not None:
+        meta["tta"] = ",".join(v.name for v in views)
+        meta["merge"] = merge.model_dump_json()
     write_predictions(target, res.table, meta)
-    return RunInference(res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev)
+    return RunInference(
+        res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev, done_tta
+    )
 
 
 def av2_table(table: BoxTable, frame_meta: dict[str, tuple[str, int]]) -> pa.Table:

@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Subset
 
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.data.dataset import InferDataset, collate_infer, worker_init
+from aydiv_cli.model.amp import amp_policy
 from aydiv_cli.model.batch import SampleBuilder, transform_boxes
 from aydiv_cli.predictions import BoxTable
 
@@ -34,6 +35,7 @@ class InferResult:
     seconds: float
     model_seconds: float
     per_frame: list[dict] = field(default_factory=list)  # only when keep_frames
+    view: np.ndarray | None = None  # (N,) view index of each box, only with views
 
     @property
     def frames_per_s(self) -> float:
@@ -62,6 +64,27 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def predict_batch(model, batch, device: torch.device, precision):
+    """The model on one batch under `precision` (`model.amp.amp_policy`): per sample (boxes
+    (K, 7) in the ego frame, class index (K,), score (K,)), and the seconds it took. Boxes of
+    an augmented sample are mapped back with `inv(T_aug_from_ego)`."""
+    t0 = time.perf_counter()
+    batch = batch.to(device)
+    with precision.autocast():
+        outs = model.predict(batch)
+    _sync(device)
+    seconds = time.perf_counter() - t0
+    T = batch.T_aug_from_ego.cpu().numpy()
+    result = []
+    for i, o in enumerate(outs):  # a loop over the samples of the batch
+        bx = o["boxes"].detach().double().cpu().numpy().reshape(-1, 7)
+        if not np.allclose(T[i], np.eye(4)):
+            bx = transform_boxes(bx, np.linalg.inv(T[i]))
+        lab = o["labels"].cpu().numpy().astype(np.int64)
+        result.append((bx, lab, o["scores"].detach().double().cpu().numpy().reshape(-1)))
+    return result, seconds
+
+
 @torch.no_grad()
 def predict_cache(
     model: torch.nn.Module,
@@ -72,46 +95,48 @@ def predict_cache(
     batch_size: int = 4,
     workers: int = 0,
     indices=None,
-    amp: bool = False,
+    amp: bool | str = False,
     on_batch: Callable[[int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    views: list | None = None,
 ) -> InferResult:
     """Predict every frame of `cache` (or `indices`); `on_batch(n_frames)` after each batch.
-    `should_stop()` true ends early (the result then covers the frames done)."""
+    `should_stop()` true ends early (the result then covers the frames done). `amp`: the
+    preset's `train.amp` (`model.amp.amp_policy`). `views` (`aydiv_cli.views.View`): every
+    frame is seen in each, batched together (`batch_size` frames x len(views) samples a
+    forward); `result.view` says which view found each box."""
+    from aydiv_cli.views import ViewDataset
+
     model.eval()
+    precision = amp_policy(amp, device)
     dataset = InferDataset(cache, builder)
     if indices is not None:
         dataset = Subset(dataset, list(indices))
+    nv = 1 if views is None else len(views)
+    if views is not None:
+        dataset = ViewDataset(dataset, views)
+        batch_size *= nv
     loader = make_loader(dataset, batch_size, workers, pin=device.type == "cuda")
     names = np.asarray(classes, dtype=object)
-    fids, labels, params, scores = [], [], [], []
+    fids, labels, params, scores, seen_in = [], [], [], [], []
     meta: dict[str, tuple[str, int]] = {}
     started = time.perf_counter()
     model_s = 0.0
     n = 0
     for batch, metas in loader:
-        t0 = time.perf_counter()
-        batch = batch.to(device)
-        use_amp = amp and device.type == "cuda"
-        with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-            outs = model.predict(batch)
-        _sync(device)
-        model_s += time.perf_counter() - t0
-        T = batch.T_aug_from_ego.cpu().numpy()
-        for i, o in enumerate(outs):  # a loop over the frames of the batch
+        outs, dt = predict_batch(model, batch, device, precision)
+        model_s += dt
+        for i, (bx, lab, sc) in enumerate(outs):  # a loop over the frames of the batch
             fid = batch.frame_ids[i]
             meta[fid] = (str(metas[i][0]), int(metas[i][1]))
-            bx = o["boxes"].detach().double().cpu().numpy().reshape(-1, 7)
-            if not np.allclose(T[i], np.eye(4)):
-                bx = transform_boxes(bx, np.linalg.inv(T[i]))
-            k = len(bx)
-            fids.append(np.full(k, fid, dtype=object))
-            labels.append(names[o["labels"].cpu().numpy().astype(np.int64)])
+            fids.append(np.full(len(bx), fid, dtype=object))
+            labels.append(names[lab])
             params.append(bx)
-            scores.append(o["scores"].detach().double().cpu().numpy().reshape(-1))
-        n += len(outs)
+            scores.append(sc)
+            seen_in.append(np.full(len(bx), i % nv))
+        n += len(outs) // nv
         if on_batch is not None:
-            on_batch(len(outs))
+            on_batch(len(outs) // nv)
         if should_stop is not None and should_stop():
             break
     seconds = time.perf_counter() - started
@@ -123,4 +148,7 @@ def predict_cache(
     else:
         table = BoxTable.empty()
     table = table.with_frames(list(meta))
-    return InferResult(table, meta, n, seconds, model_s)
+    view = None
+    if views is not None:
+        view = np.concatenate(seen_in) if seen_in else np.zeros(0, np.int64)
+    return InferResult(table, meta, n, seconds, model_s, view=view)

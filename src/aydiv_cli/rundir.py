@@ -2,6 +2,7 @@
 
 runs/NAME/
   preset.yaml            the resolved preset (every default filled in) that trained it
+  run.json               command line, working directory and environment (`aydiv doctor`)
   metrics.jsonl          one JSON line per logged step / epoch (train)
   checkpoints/           epoch-NNNN.pt, last.pt, best.pt (train; atomic writes)
   predictions/<split>.parquet   (infer)
@@ -73,6 +74,9 @@ class RunDir:
     def read_preset(self) -> dict:
         """preset.yaml as written (unvalidated: `preset.loader.load_run` validates it)."""
         try:
-            return yaml.safe_load(self.preset_file.read_text())
-        except (OSError, yaml.YAMLError) as e:
+            data = yaml.safe_load(self.preset_file.read_text())
+        except (OSError, ValueError, yaml.YAMLError) as e:  # ValueError: not UTF-8
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
+        if not isinstance(data, dict):
+            raise DataError(f"{self.preset_file}: not a preset (not a YAML mapping)")
+        return data

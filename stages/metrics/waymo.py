@@ -61,6 +61,7 @@ class WaymoConfig(StageConfig):
 class WaymoMetric(MetricStage):
     name: ClassVar[str] = "waymo"
     Config: ClassVar[type[WaymoConfig]] = WaymoConfig
+    has_breakdown: ClassVar[bool] = True
 
     def labels(self) -> set[str]:
         return set(self.config.classes)

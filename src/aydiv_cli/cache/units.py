@@ -35,17 +35,29 @@ class UnitResult:
 
 class SplitFill:
     """Filling one split directory shard by shard, resumably (what `convert` and `depth` share):
-    the units its manifest does not hold yet, and each finished unit recorded under the lock.
+    the units its manifest does not hold yet (and those `recheck(manifest, done)` finds damaged),
+    and each finished unit recorded under the lock (then `stamp(out_dir, record)`).
 
         fill = SplitFill(out_dir, init, units)          # init: the manifest's identity
         for unit in fill.todo: fill.record(job(unit), out)
         manifest = fill.manifest()                      # for the split's totals
     """
 
-    def __init__(self, out_dir: Path, init: dict[str, Any], units: Sequence[str]):
-        self.out_dir, self.init = out_dir, init
+    def __init__(
+        self,
+        out_dir: Path,
+        init: dict[str, Any],
+        units: Sequence[str],
+        recheck: Callable[[Manifest, list[str]], set[str]] | None = None,
+        stamp: Callable[[Path, dict[str, Any]], None] | None = None,
+    ):
+        self.out_dir, self.init, self.stamp = out_dir, init, stamp
         with locked_manifest(out_dir, init) as manifest:
-            self.todo = [u for u in units if not manifest.shard_ok(u)]
+            todo = [u for u in units if not manifest.shard_ok(u)]
+        if recheck is not None:  # complete shards whose files are damaged are rebuilt
+            damaged = recheck(manifest, [u for u in units if u not in todo])
+            todo = [u for u in units if u in todo or u in damaged]  # in source order
+        self.todo = todo
         self.units_already_complete = len(units) - len(self.todo)
         self.units_done = 0
 
@@ -54,6 +66,8 @@ class SplitFill:
             out.warn(w)
         with locked_manifest(self.out_dir, self.init) as m:
             m.shards[result.unit] = result.record
+            if self.stamp is not None:
+                self.stamp(self.out_dir, result.record)
         self.units_done += 1
 
     def manifest(self) -> Manifest:

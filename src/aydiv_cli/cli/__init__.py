@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import typer
 
 from aydiv_cli import __version__
@@ -34,8 +36,21 @@ def _root(
         is_eager=True,
         help="print the version and exit",
     ),
+    verify: str | None = typer.Option(
+        None,
+        "--verify",
+        metavar="full|fast|off",
+        help="check cache shards against their sha256: full (every first open), fast "
+        "(default: once, then while unchanged), off (env AYDIV_VERIFY)",
+    ),
 ) -> None:
     """LiDAR + camera 3D object detection with the AYDIV architecture."""
+    if verify is not None:
+        from aydiv_cli.cache.verify import MODES, VERIFY_ENV
+
+        if verify not in MODES:
+            raise typer.BadParameter(f"expected one of {', '.join(MODES)}", param_hint="--verify")
+        os.environ[VERIFY_ENV] = verify  # so worker processes and torchrun ranks see it
 
 
 def _register() -> None:
@@ -43,6 +58,8 @@ def _register() -> None:
         ablate_cmd,
         convert_cmd,
         depth_cmd,
+        doctor_cmd,
+        ensemble_cmd,
         eval_cmd,
         infer_cmd,
         presets_cmd,
@@ -55,13 +72,23 @@ def _register() -> None:
     app.command("train", epilog=train_cmd.EXAMPLE)(train_cmd.train)
     app.command("infer", epilog=infer_cmd.EXAMPLE)(infer_cmd.infer)
     app.command("eval", epilog=eval_cmd.EXAMPLE)(eval_cmd.eval_)
+    app.command("ensemble", epilog=ensemble_cmd.EXAMPLE)(ensemble_cmd.ensemble)
     app.command("ablate", epilog=ablate_cmd.EXAMPLE)(ablate_cmd.ablate)
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
+    app.command("doctor", epilog=doctor_cmd.EXAMPLE)(doctor_cmd.doctor)
 
 
 _register()
 
 
 def main() -> None:
-    app(prog_name="aydiv")
+    try:
+        app(prog_name="aydiv")
+    except Exception as err:  # raised outside a command body (start-up, a callback)
+        from aydiv_cli.cli.common import DEBUG_ENV, report_error, unexpected
+
+        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            raise
+        report_error(unexpected(err))
+        raise SystemExit(1) from None

@@ -19,6 +19,7 @@ from typing import Annotated, Any
 
 import typer
 from pydantic import ValidationError
+from rich.text import Text
 
 from aydiv_cli import evaluate as M
 from aydiv_cli import registry
@@ -28,13 +29,15 @@ from aydiv_cli.console import Output
 from aydiv_cli.contracts.metric import MetricStage
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.errors import UsageError
+from aydiv_cli.metrics.breakdown import breakdown_of
+from aydiv_cli.metrics.breakdown_report import count_table, delta_table, write_charts
 from aydiv_cli.metrics.plots import write_plots
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
     "Example: aydiv eval --pred preds.parquet --preset synth-tiny --plots viz "
-    "--fail-under mAPH_L2=0.5 --json"
+    "--fail-under mAPH_L2=0.5 --json; aydiv eval --run runs/NAME --breakdown --plots viz"
 )
 
 
@@ -118,14 +121,30 @@ def eval_(
         typer.Option("--metric", metavar="waymo|av2|kitti", help="default: the preset's"),
     ] = None,
     categories: Annotated[
-        str | None,
-        typer.Option("--categories", metavar="A,B,...", help="av2: categories to evaluate"),
+        list[str] | None,
+        typer.Option(
+            "--categories",
+            metavar="A,B,...",
+            help="av2: categories to evaluate (comma-separated, repeatable: the union)",
+        ),
     ] = None,
     json_mode: JsonOpt = False,
     plots: Annotated[
         Path | None,
-        typer.Option("--plots", metavar="DIR", help="write a PR-curve PNG per class here"),
+        typer.Option(
+            "--plots",
+            metavar="DIR",
+            help="write a PR-curve PNG per class here (with --breakdown also its bar charts)",
+        ),
     ] = None,
+    breakdown: Annotated[
+        bool,
+        typer.Option(
+            "--breakdown",
+            help="waymo: TIDE-style error breakdown (oracle AP/APH gains per error type, "
+            "error counts, misses by range and LiDAR points)",
+        ),
+    ] = False,
     fail_under: Annotated[
         list[str] | None,
         typer.Option(
@@ -149,7 +168,8 @@ def eval_(
     out = Output(json_mode)
     bounds = parse_bounds(fail_under)
     overrides = list(overrides or [])
-    cats = [c.strip() for c in categories.split(",") if c.strip()] if categories else None
+    cats = [c.strip() for item in categories or [] for c in item.split(",") if c.strip()]
+    cats = list(dict.fromkeys(cats)) or None  # every repeat counts, in order, once each
     metrics_path: Path | None = None
     loaded = None
     if run is not None:
@@ -176,11 +196,17 @@ def eval_(
     stage = (
         M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
     )
+    if breakdown and not stage.has_breakdown:
+        raise UsageError(f"--breakdown: only the waymo metric has a breakdown (not {stage.name})")
 
     def open_cache(cache_split: str):  # the ground truth's cache split (synthetic: generated)
         return ensure_split(loaded, cache_dir, cache_split, out, preset)
 
-    result, doc, n_pred = M.score_file(loaded, stage, pred, open_cache, gt, split)
+    inputs = M.load_inputs(loaded, stage, pred, open_cache, gt, split)
+    result, doc, n_pred = M.score_inputs(loaded, stage, inputs)
+    errors = breakdown_of(stage, inputs) if breakdown else None
+    if errors is not None:
+        doc["breakdown"] = errors.to_json()
     for key, _ in bounds:  # an unknown --fail-under key is a usage error, before any output
         result.value(key)
     gt_source = doc["inputs"]["ground_truth"]
@@ -190,10 +216,16 @@ def eval_(
     for table in stage.tables(result):
         out.show(table)
     name, value = result.headline
+    if errors is not None:
+        out.show(Text("\n".join(delta_table(errors) + [""] + count_table(errors))))
     out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions, {gt_source})")
     if plots is not None:
         written = write_plots(result.curves, plots)
         out.info(f"wrote {len(written)} PR curves to {plots}")
+        if errors is not None:
+            title = run.resolve().name if run is not None else pred.name
+            charts = write_charts(errors, plots, title)
+            out.info(f"wrote {len(charts)} breakdown charts to {plots}")
     for path in (metrics_path, out_file):
         if path is not None:
             out.info(f"wrote {path}")

@@ -83,6 +83,8 @@ class MetricStage(Stage):
     kind: ClassVar[str] = "metric"
     #: the metric projects boxes into a camera (needs `cameras` unless 2D boxes are given)
     needs_cameras: ClassVar[bool] = False
+    #: `aydiv eval --breakdown` can break its errors down (`metrics.breakdown`)
+    has_breakdown: ClassVar[bool] = False
 
     def labels(self) -> set[str] | None:
         """Labels predictions may carry when no preset names the classes (None: any)."""

@@ -88,6 +88,8 @@ def read_yaml(path: Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text())
     except OSError as e:
         raise UsageError(f"{path}: cannot read preset ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise UsageError(f"{path}: not a UTF-8 text file (byte {e.start})") from None
     except yaml.YAMLError as e:
         raise yaml_problem(path, e) from None
     if data is None:
@@ -266,14 +268,13 @@ def load_resolved(resolved: dict[str, Any], source: str) -> LoadedPreset:
 
 def load_run(run: RunDir, overrides: list[str] | tuple[str, ...] = ()) -> LoadedPreset:
     """The preset a run directory was trained with (its resolved preset.yaml), plus `--set`
-    overrides: what `aydiv train --resume`, `aydiv infer` and `aydiv eval --run` start from."""
-    stored = load_resolved(run.read_preset(), str(run.preset_file))
-    if not overrides:
-        return stored
-    resolved = stored.resolved
+    overrides (e.g. test-time thresholds): what `aydiv train --resume`, `aydiv infer` and
+    `aydiv eval --run` start from."""
+    data = run.read_preset()
     for text in overrides:
-        apply_override(resolved, text)
-    return load_resolved(resolved, f"{run.preset_file} with --set")
+        apply_override(data, text)
+    source = str(run.preset_file) + (" (with --set overrides)" if overrides else "")
+    return load_resolved(data, source)
 
 
 def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:

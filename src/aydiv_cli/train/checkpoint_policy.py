@@ -39,7 +39,7 @@ class CheckpointPolicy:
 
     def _restore(self) -> None:
         path = self.run_dir.last_checkpoint
-        ckpt = C.read(path)
+        ckpt = C.read(path, resume=True)
         C.load_model_state(self.module, ckpt, path, self.loaded.preset, self.loaded.preset.model)
         try:
             self.optimizer.load_state_dict(ckpt["optimizer"])
@@ -99,4 +99,4 @@ class CheckpointPolicy:
 
     def _epoch_due(self) -> bool:
         every = self.cfg.checkpoint.every
-        return self.epoch % every == 0 or self.epoch == self.cfg.epochs
+        return self.epoch % every == 0 or self.epoch == self.epochs

@@ -18,6 +18,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from aydiv_cli.views import TTAConfig
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -75,13 +77,23 @@ class ValidationConfig(_Section):
 class TrainConfig(_Section):
     seed: int = Field(0, ge=0, description="seeds data order, augmentation and model init")
     epochs: int = Field(80, ge=1)
+    steps: int | None = Field(
+        None,
+        ge=1,
+        description="total optimiser steps of the schedule instead of whole epochs (the last "
+        "epoch may be partial); null: epochs x steps per epoch",
+    )
     batch_size: int = Field(
         4, ge=1, description="global batch (all processes together; must divide by them)"
     )
     optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig)
     schedule: ScheduleConfig = Field(default_factory=ScheduleConfig)
     grad_clip: float = Field(10.0, ge=0, description="clip the gradient norm to this; 0: off")
-    amp: bool = Field(True, description="mixed precision (float16 autocast) on CUDA; CPU: off")
+    amp: bool | Literal["auto"] = Field(
+        "auto",
+        description="mixed precision: true = CUDA float16 (+ GradScaler), CPU bfloat16; "
+        "auto = CUDA float16, CPU float32 (see benchmarks/bench_amp.py); false = float32",
+    )
     sync_bn: bool = Field(False, description="SyncBatchNorm across processes (torchrun, CUDA)")
     find_unused_parameters: bool = Field(
         False, description="DDP: allow parameters without gradient in a step (slower)"
@@ -103,3 +115,4 @@ class VizConfig(_Section):
 class InferConfig(_Section):
     batch_size: int = Field(4, ge=1, description="frames per inference batch")
     viz: VizConfig = Field(default_factory=VizConfig)
+    tta: TTAConfig = Field(default_factory=TTAConfig, description="test-time augmentation")

@@ -46,11 +46,14 @@ from aydiv_cli.convert import ensure_split
 from aydiv_cli.data.augment import Augmenter, check_region
 from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset, worker_init
 from aydiv_cli.data.gtdb import ensure_database
+from aydiv_cli.environment import write_run_record
 from aydiv_cli.errors import AydivError, UsageError
+from aydiv_cli.model.amp import amp_policy
 from aydiv_cli.model.batch import SampleBuilder, collate
 from aydiv_cli.model.build import build_detector
 from aydiv_cli.preset.loader import LoadedPreset
 from aydiv_cli.rundir import RunDir
+from aydiv_cli.train import schedule as S
 from aydiv_cli.train.checkpoint_policy import CheckpointPolicy
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
@@ -101,6 +104,7 @@ class TrainSummary:
     last_val: dict | None
     world_size: int
     rank: int = 0
+    total_steps: int = 0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -215,10 +219,11 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self.module = self.model
         self.params = [q for q in self.model.parameters() if q.requires_grad]
         self.optimizer = build_optimizer(self.params, self.cfg)
-        self.total_steps = self.cfg.epochs * self.steps_per_epoch
+        self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)  # train.steps or epochs
+        self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
-        self.amp = bool(self.cfg.amp and self.device.type == "cuda")
-        self.scaler = torch.amp.GradScaler("cuda") if self.amp else None
+        self.precision = amp_policy(self.cfg.amp, self.device)
+        self.scaler = self.precision.grad_scaler()
         if ctx.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
@@ -244,6 +249,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         if ctx.is_main:
             if not opts.resume:
                 self.run_dir.write_preset(loaded)
+            write_run_record(self.run_dir.path)  # environment + command line (run.json)
             tb = self.run_dir.path / "tensorboard"
             self.log = RunLog(self.run_dir.log_file, tb, resume_step)
 
@@ -272,7 +278,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             self.log.write(
                 "event", event="resume" if self.opts.resume else "start",
                 global_step=self.global_step, epoch=self.epoch, step=self.step,
-                world_size=ctx.world, device=str(self.device),
+                world_size=ctx.world, device=str(self.device), precision=self.precision.name,
                 steps_per_epoch=self.steps_per_epoch, total_steps=self.total_steps,
             )  # fmt: skip
         if self.opts.resume:
@@ -285,7 +291,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             if self.val_pending and not self._validate():
                 self._save()
                 return self._finish("interrupted", started, frames_done)
-            while self.epoch < cfg.epochs:
+            while self.epoch < self.epochs:
                 if self._stop_reason(started):
                     break
                 sampler = EpochBatchSampler(
@@ -300,8 +306,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                     pin_memory=self.device.type == "cuda",
                     prefetch_factor=2 if self.opts.workers else None,
                 )
-                title = f"epoch {self.epoch + 1}/{cfg.epochs}"
-                with out.progress(title, len(sampler) * B, "frames") as bar:
+                title = f"epoch {self.epoch + 1}/{self.epochs}"
+                with out.progress(title, (self._epoch_len() - self.step) * B, "frames") as bar:
                     t_last = time.perf_counter()
                     for batch in loader:
                         self._train_step(batch)
@@ -312,7 +318,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         frames_done += B
                         self.step += 1
                         self.global_step += 1
-                        end_of_epoch = self.step == self.steps_per_epoch
+                        end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
                             self._log_window()
                         bar.advance(B, status=self._status())
@@ -321,7 +327,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         if self._stop_reason(started):
                             break
                     del loader
-                if self.step < self.steps_per_epoch:  # stopped inside the epoch
+                if self.step < self._epoch_len():  # stopped inside the epoch
                     stopped = self._stop_reason(started) or "interrupted"
                     self._save()
                     break
@@ -333,10 +339,14 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                 self._save(epoch_file=self._epoch_due())
             else:
                 stopped = "completed"
-            if stopped == "completed" and self.epoch < cfg.epochs:
+            if stopped == "completed" and self.epoch < self.epochs:
                 stopped = self._stop_reason(started) or "interrupted"
                 self._save()
         return self._finish(stopped, started, frames_done)
+
+    def _epoch_len(self) -> int:
+        """Steps of the current epoch (the last one of a `train.steps` run may be partial)."""
+        return S.epoch_steps(self.cfg, self.steps_per_epoch, self.epoch)
 
     def _stop_reason(self, started: float) -> str | None:
         """Why to stop now (the same answer on every rank), or None."""
@@ -368,7 +378,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         torch.manual_seed(step_seed(cfg.seed, ctx.rank, self.global_step))
         self.model.train()
         batch = batch.to(self.device)
-        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+        with self.precision.autocast():
             out = self.model(batch)
         terms = _loss_terms(out)
         loss = terms["total"]
@@ -430,6 +440,12 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                 f"frames; {kept}"
             )
 
+    def _gpu_memory(self) -> dict[str, float]:
+        """Peak CUDA memory allocated by this process so far (nothing on the CPU)."""
+        if self.device.type != "cuda":
+            return {}
+        return {"gpu_mem_peak_mb": round(torch.cuda.max_memory_allocated(self.device) / 2**20, 1)}
+
     def _end_epoch(self) -> None:
         m = self._reduced_means(self.epoch_means)
         frames, seconds = self.epoch_means.frames, self.epoch_means.seconds
@@ -443,14 +459,14 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         if not self.opts.json_mode:
             total = m.get("total", float("nan"))
             self.out.info(
-                f"epoch {self.epoch}/{self.cfg.epochs}: loss {total:.4f}, "
+                f"epoch {self.epoch}/{self.epochs}: loss {total:.4f}, "
                 f"{frames / max(seconds, 1e-9):.1f} frames/s, {seconds:.0f} s"
             )
         self.epoch_means = _Means()
         every = self.cfg.val.every
         self.val_pending = bool(
             self.val_cache is not None and every and
-            (self.epoch % every == 0 or self.epoch == self.cfg.epochs)
+            (self.epoch % every == 0 or self.epoch == self.epochs)
         )  # fmt: skip
 
     def _finish(self, stopped: str, started: float, frames: int) -> TrainSummary:
@@ -468,7 +484,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             step=self.step,
             global_step=self.global_step,
             steps_per_epoch=self.steps_per_epoch,
-            epochs=self.cfg.epochs,
+            epochs=self.epochs,
             seconds=time.perf_counter() - started,
             frames=frames,
             skipped_steps=self.skipped,
@@ -477,4 +493,6 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             last_val=self.last_val,
             world_size=self.ctx.world,
             rank=self.ctx.rank,
+            total_steps=self.total_steps,
+            extra={"precision": self.precision.name, **self._gpu_memory()},
         )

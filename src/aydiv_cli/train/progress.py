@@ -85,6 +85,7 @@ class Progress:
                 "step", epoch=self.epoch + 1, step=self.step, global_step=self.global_step,
                 lr=self.optimizer.param_groups[0]["lr"],
                 frames_per_s=round(self.window.frames_per_s, 3), **self._split(m),
+                **self._gpu_memory(),
             )  # fmt: skip
         self._last_loss = m.get("total", getattr(self, "_last_loss", None))
         self.window = _Means()

@@ -20,7 +20,7 @@ class Validation:
         with self.out.progress(f"validate epoch {self.epoch}", len(cache), "frames") as bar:
             res = predict_cache(
                 self.module, cache, self.val_builder, self.classes, self.device,
-                self.cfg.val.batch_size, self.opts.workers, idx, self.amp,
+                self.cfg.val.batch_size, self.opts.workers, idx, self.cfg.amp,
                 on_batch=lambda n: bar.advance(n * ctx.world),
                 should_stop=lambda: self.stop.requested is not None,
             )  # fmt: skip
