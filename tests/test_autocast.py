@@ -12,7 +12,8 @@ import torch
 
 from aydiv_cli import registry
 from aydiv_cli.model.batch import SampleBuilder, collate
-from aydiv_cli.model.detector import LOSS_NAMES, build_detector
+from aydiv_cli.model.build import build_detector
+from aydiv_cli.model.detector import LOSS_NAMES
 from aydiv_cli.model.image.common import TINY_CONFIGS
 from aydiv_cli.model.voxel_query import LevelFeatures, VoxelQueryPool
 from aydiv_cli.preset import loader

@@ -21,7 +21,8 @@ from trainkit import micro_cache, micro_preset
 from aydiv_cli.geometry import iou3d, points_in_boxes, rotated_nms
 from aydiv_cli.model.amp import amp_policy
 from aydiv_cli.model.batch import SampleBuilder, collate
-from aydiv_cli.model.detector import LOSS_NAMES, build_detector
+from aydiv_cli.model.build import build_detector
+from aydiv_cli.model.detector import LOSS_NAMES
 from aydiv_cli.model.voxelize import voxelize
 from aydiv_cli.preset import loader
 
