@@ -28,6 +28,7 @@ __all__ = [
     "member_classes",
     "ensemble",
     "frame_meta_from_cache",
+    "members_cache",
     "read_members",
 ]
 
@@ -98,8 +99,8 @@ def ensemble(members: list[Member], weights, cfg: MergeConfig) -> tuple[BoxTable
     return table, meta
 
 
-def frame_meta_from_cache(cache_dir: Path, meta: dict, table: BoxTable) -> dict:
-    """frame_id -> (segment, timestamp_us) from the frame cache the predictions name."""
+def members_cache(cache_dir: Path, meta: dict):
+    """The frame cache of the dataset and split the predictions name (`aydiv.dataset/split`)."""
     from aydiv_cli.cache import FrameCache, split_dir
 
     if "dataset" not in meta or "split" not in meta:
@@ -107,7 +108,11 @@ def frame_meta_from_cache(cache_dir: Path, meta: dict, table: BoxTable) -> dict:
             "this --format needs each frame's segment and time: the --pred files do not name "
             "their dataset and split (aydiv.dataset / aydiv.split metadata)"
         )
-    cache = FrameCache(split_dir(cache_dir, meta["dataset"], meta["split"]))
+    return FrameCache(split_dir(cache_dir, meta["dataset"], meta["split"]))
+
+
+def frame_meta_from_cache(cache, table: BoxTable) -> dict:
+    """frame_id -> (segment, timestamp_us) of the predictions' frames, from their `cache`."""
     cols = cache.read_table(["frame_id", "segment", "timestamp_us"]).to_pydict()
     pairs = zip(cols["segment"], cols["timestamp_us"], strict=True)
     known = dict(zip(cols["frame_id"], pairs, strict=True))

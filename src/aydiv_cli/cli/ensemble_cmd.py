@@ -63,7 +63,7 @@ def ensemble(
     from aydiv_cli.boxfusion import MergeConfig
     from aydiv_cli.outputs import check_format, write_format
     from aydiv_cli.predictions import write_predictions
-    from aydiv_cli.submission import FrameInfo, frame_info
+    from aydiv_cli.submission import frame_info
 
     out = Output(json_mode)
     if fmt == "kitti" and preset is None:
@@ -71,6 +71,11 @@ def ensemble(
             "aydiv ensemble --format kitti needs --preset (and --source-dir): KITTI results are "
             "placed with the preset's camera and the KITTI calib files"
         )
+    loaded = None
+    if fmt == "kitti":
+        from aydiv_cli.preset import loader
+
+        loaded = loader.load(preset, overrides or [])  # preset errors before any work
     cfg = merge_config(MergeConfig(), merge, merge_iou)
     w = E.parse_weights(weights, len(pred))
     members = E.read_members(pred)
@@ -84,14 +89,9 @@ def ensemble(
     seconds = time.perf_counter() - t0
     frames = None
     if fmt != "parquet":
-        frames = FrameInfo(E.frame_meta_from_cache(cache_dir, meta, table))
-    if fmt == "kitti":
-        from aydiv_cli.cache import FrameCache, split_dir
-        from aydiv_cli.preset import loader
-
-        loaded = loader.load(preset, overrides or [])
-        cache = FrameCache(split_dir(cache_dir, meta["dataset"], meta["split"]))
-        frames = frame_info(fmt, frames.meta, cache, loaded, meta["split"], source_dir)
+        cache = E.members_cache(cache_dir, meta)
+        frame_meta = E.frame_meta_from_cache(cache, table)
+        frames = frame_info(fmt, frame_meta, cache, loaded, meta["split"], source_dir)
     write_predictions(out_file, table, meta)
     written = {
         "predictions": str(out_file),
