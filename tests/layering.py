@@ -28,6 +28,7 @@ LAYERS: list[tuple[str, list[str]]] = [
             "aydiv_cli.depthmap",
             "aydiv_cli.safe_names",
             "aydiv_cli.cpu",
+            "aydiv_cli.depth_colours",
         ],
     ),
     ("frames and stage specs", ["aydiv_cli.frames", "aydiv_cli.config"]),
@@ -59,7 +60,7 @@ LAYERS: list[tuple[str, list[str]]] = [
     ("detector builder", ["aydiv_cli.model.build"]),
     (
         "work on a cache",
-        ["aydiv_cli.convert", "aydiv_cli.predict", "aydiv_cli.evaluate"],
+        ["aydiv_cli.convert", "aydiv_cli.predict", "aydiv_cli.evaluate", "aydiv_cli.show"],
     ),
     ("test-time augmentation", ["aydiv_cli.tta"]),
     ("depth jobs", ["aydiv_cli.depth.build", "aydiv_cli.depth.evaluate", "aydiv_cli.depth.train"]),

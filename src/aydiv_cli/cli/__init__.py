@@ -63,6 +63,7 @@ def _register() -> None:
         eval_cmd,
         infer_cmd,
         presets_cmd,
+        show_cmd,
         stages_cmd,
         train_cmd,
     )
@@ -74,6 +75,7 @@ def _register() -> None:
     app.command("eval", epilog=eval_cmd.EXAMPLE)(eval_cmd.eval_)
     app.command("ensemble", epilog=ensemble_cmd.EXAMPLE)(ensemble_cmd.ensemble)
     app.command("ablate", epilog=ablate_cmd.EXAMPLE)(ablate_cmd.ablate)
+    app.command("show", epilog=show_cmd.EXAMPLE)(show_cmd.show)
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
     app.command("doctor", epilog=doctor_cmd.EXAMPLE)(doctor_cmd.doctor)

@@ -15,18 +15,21 @@ import cv2
 import numpy as np
 
 from aydiv_cli.atomic import write_bytes
+from aydiv_cli.depth_colours import colour_bar, depth_bgr
 from aydiv_cli.safe_names import file_stem
 
-COLORMAP = getattr(cv2, "COLORMAP_TURBO", cv2.COLORMAP_JET)
+MIN_WIDTH = 1024  # the 2x2 grid is enlarged to at least this width
 
 
 def colorize(depth: np.ndarray, max_depth: float) -> np.ndarray:
     """(H, W) metres -> (H, W, 3) BGR uint8; 0 stays black."""
-    d = np.asarray(depth, np.float32)
-    v = np.sqrt(np.clip(d / max_depth, 0, 1))
-    bgr = cv2.applyColorMap((255 * (1 - v)).astype(np.uint8), COLORMAP)
-    bgr[d <= 0] = 0
-    return bgr
+    return depth_bgr(depth, max_depth)
+
+
+def _enlarge(img: np.ndarray, factor: int) -> np.ndarray:
+    if factor == 1:
+        return img
+    return cv2.resize(img, None, fx=factor, fy=factor, interpolation=cv2.INTER_NEAREST)
 
 
 def dilate_nearest(sparse: np.ndarray, size: int = 3) -> np.ndarray:
@@ -55,23 +58,27 @@ def depth_picture(
     max_depth: float,
     method: str,
 ) -> np.ndarray:
-    """The 2x2 BGR picture of one camera image."""
+    """The 2x2 BGR picture of one camera image, with its colour bar in metres underneath."""
     h, w = dense.shape
     if image_rgb is None:
         image = np.zeros((h, w, 3), np.uint8)
     else:
         image = np.ascontiguousarray(image_rgb[:, :, ::-1])
+    k = max(1, -(-MIN_WIDTH // (2 * w)))  # ceil: two cells side by side reach MIN_WIDTH
+    image = _enlarge(image, k)
     cells = [
         _label(image, "image"),
         _label(
-            colorize(dilate_nearest(sparse), max_depth), f"sparse ({int((sparse > 0).sum())} px)"
+            _enlarge(colorize(dilate_nearest(sparse), max_depth), k),
+            f"sparse ({int((sparse > 0).sum())} px)",
         ),
-        _label(colorize(dense, max_depth), method),
-        _label(colorize(gt, max_depth), "ground truth")
+        _label(_enlarge(colorize(dense, max_depth), k), method),
+        _label(_enlarge(colorize(gt, max_depth), k), "ground truth")
         if gt is not None
         else _label(image, "no GT"),
     ]
-    return np.vstack([np.hstack(cells[:2]), np.hstack(cells[2:])])
+    grid = np.vstack([np.hstack(cells[:2]), np.hstack(cells[2:])])
+    return np.vstack([grid, colour_bar(grid.shape[1], max_depth)])
 
 
 def picture_path(viz_dir: Path, frame_id: str, camera: str, method: str) -> Path:
