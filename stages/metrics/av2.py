@@ -70,6 +70,7 @@ class Av2Metric(MetricStage):
                 f"AV2 {c}: precision envelope per distance threshold (m)",
                 {t: r for t, (r, _) in per_t.items()},
                 {t: p for t, (_, p) in per_t.items()},
+                {t: f"AP {out.ap_per_threshold[c][t]:.3f}" for t in per_t},
             )
             for c, per_t in out.curves.items()
         }

@@ -115,6 +115,7 @@ class KittiMetric(MetricStage):
                 f"KITTI {key.replace('_', ' ')} (R40 slots)",
                 {lv: r for lv, (r, _) in per.items()},
                 {lv: p for lv, (_, p) in per.items()},
+                {lv: f"AP {m[key][f'{lv}_R40']:.2f} %" for lv in per},
             )
             for key, per in out.curves.items()
         }

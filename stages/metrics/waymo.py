@@ -101,13 +101,16 @@ class WaymoMetric(MetricStage):
         for t in TYPES:
             if t not in set(self.config.classes.values()):
                 continue
-            rec, prec = {}, {}
+            rec, prec, ap = {}, {}, {}
             for level in (1, 2):
                 pc = out.per_cutoff[f"OBJECT_TYPE_TYPE_{t}_LEVEL_{level}"]
-                for series, key in (("P", "precision"), ("P_H", "precision_ha")):
+                for series, key, what in (("P", "precision", "AP"), ("P_H", "precision_ha", "APH")):
                     rec[f"{series} L{level}"] = np.asarray(pc["recall"])
                     prec[f"{series} L{level}"] = np.asarray(pc[key])
-            curves[f"waymo_{t}"] = Curve(f"Waymo {t}: precision / heading-weighted", rec, prec)
+                    value = m[f"OBJECT_TYPE_TYPE_{t}_LEVEL_{level}"][what]
+                    ap[f"{series} L{level}"] = f"{what} {value:.3f}"
+            title = f"Waymo {t}: precision / heading-weighted"
+            curves[f"waymo_{t}"] = Curve(title, rec, prec, ap)
         details = {
             "score_cutoffs": out.score_cutoffs.astype(float).tolist(),
             "num_frames": out.num_frames,

@@ -286,13 +286,16 @@ def chart(doc: dict, columns: Columns) -> np.ndarray:
     n = doc["seeds"]
     spread = f" (mean +/- std over {n} seeds)" if n > 1 else ""
     title = f"{columns.metric} {columns.what} per row{spread}"
+    names = [r["name"] for r in rows]
+    ref = doc["matrix"]["reference"]
     return render_bars(
         title,
-        [r["name"] for r in rows],
+        names,
         [c.label for c in columns.all],
         vals * columns.scale,
         errs * columns.scale if n > 1 else None,
         "%" if columns.scale == 100 else "",
+        marked=names.index(ref) if ref in names else None,
     )
 
 

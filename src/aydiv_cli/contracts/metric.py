@@ -21,6 +21,7 @@ class Curve:
     title: str
     recall: dict[str, np.ndarray]  # series name -> recall values
     precision: dict[str, np.ndarray]  # series name -> precision values
+    ap: dict[str, str] = field(default_factory=dict)  # series -> legend text, "APH 0.712"
 
 
 @dataclass

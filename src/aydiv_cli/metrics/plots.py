@@ -26,6 +26,7 @@ COLOURS = [
     (127, 127, 127),
 ]
 FONT = cv2.FONT_HERSHEY_SIMPLEX
+MARK_COLOUR = (205, 240, 255)  # BGR light amber: the band behind a marked group
 
 
 def _xy(r: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -35,7 +36,8 @@ def _xy(r: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def render(curve: Curve) -> np.ndarray:
-    """A (H, W, 3) BGR picture: axes 0..1, grid, one polyline per series, legend."""
+    """A (H, W, 3) BGR picture: axes 0..1, grid, one polyline per series, legend (each
+    series with its AP when the curve carries it), on a white box over the curves."""
     img = np.full((H, W, 3), 255, np.uint8)
     for t in np.linspace(0, 1, 11):
         (x0, y0), (x1, y1) = _xy(np.array([t, t]), np.array([0.0, 1.0]))
@@ -57,9 +59,17 @@ def render(curve: Curve) -> np.ndarray:
         colour = COLOURS[i % len(COLOURS)]
         if len(r):  # points in the order given (cutoff / rank order traces the curve)
             cv2.polylines(img, [_xy(r, p)], False, colour, 2, cv2.LINE_AA)
-        ly = TOP + 20 + 20 * i
-        cv2.line(img, (W - RIGHT - 190, ly - 4), (W - RIGHT - 165, ly - 4), colour, 2)
-        cv2.putText(img, name, (W - RIGHT - 158, ly), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    texts = [f"{n}  {curve.ap[n]}" if n in curve.ap else n for n in curve.precision]
+    width = max([cv2.getTextSize(t, FONT, 0.45, 1)[0][0] for t in texts], default=0)
+    x0 = W - RIGHT - width - 45
+    if texts:
+        box = ((x0 - 6, TOP + 4), (W - RIGHT - 4, TOP + 26 + 20 * (len(texts) - 1)))
+        cv2.rectangle(img, *box, (255, 255, 255), -1)
+        cv2.rectangle(img, *box, (160, 160, 160), 1)
+    for i, text in enumerate(texts):  # the legend
+        ly, colour = TOP + 20 + 20 * i, COLOURS[i % len(COLOURS)]
+        cv2.line(img, (x0, ly - 4), (x0 + 25, ly - 4), colour, 2)
+        cv2.putText(img, text, (x0 + 32, ly), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 
@@ -99,10 +109,13 @@ def render_bars(
     errors: np.ndarray | None = None,
     y_label: str = "",
     value_format: str | None = None,
+    marked: int | None = None,
+    marked_as: str = "reference",
 ) -> np.ndarray:
     """A grouped bar chart: one group per `groups` entry, one bar per series, (G, S) values
     (NaN: no bar), optional symmetric error bars; y from 0 to a round number above the top.
-    `value_format` (e.g. "{:.1f}"): each visible bar's value written above it."""
+    `value_format` (e.g. "{:.1f}"): each visible bar's value written above it. `marked`: the
+    index of a group drawn on a shaded band, its name in bold with `marked_as` under it."""
     values = np.asarray(values, np.float64).reshape(len(groups), len(series))
     errors = None if errors is None else np.asarray(errors, np.float64).reshape(values.shape)
     gap = 26
@@ -128,6 +141,9 @@ def render_bars(
     cv2.putText(img, title, (LEFT, 30), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     if y_label:
         cv2.putText(img, y_label, (5, TOP + 10), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if marked is not None:
+        xm = LEFT + gap // 2 + marked * group_w
+        cv2.rectangle(img, (xm, TOP + 20), (xm + group_w, h - BOTTOM - 1), MARK_COLOUR, -1)
     for g, name in enumerate(groups):
         x0 = LEFT + gap + g * group_w + (group_w - gap - bar_w * len(series)) // 2
         last = (-1, 0)  # right end and baseline of the group's last value label
@@ -156,7 +172,13 @@ def render_bars(
         xl = x0 + (bar_w * len(series)) // 2 - tw // 2
         crowded = max(cv2.getTextSize(n, FONT, 0.4, 1)[0][0] for n in groups) > group_w - 4
         yl = h - BOTTOM + 18 + 16 * (g % 2 if crowded else 0)  # long names: alternate rows
-        cv2.putText(img, label, (xl, yl), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        bold = 2 if g == marked else 1
+        cv2.putText(img, label, (xl, yl), FONT, 0.4, (0, 0, 0), bold, cv2.LINE_AA)
+        if g == marked:
+            (tw, _), _ = cv2.getTextSize(f"({marked_as})", FONT, 0.35, 1)
+            xr = x0 + (bar_w * len(series)) // 2 - tw // 2
+            cv2.putText(img, f"({marked_as})", (xr, yl + 14), FONT, 0.35, (0, 0, 0), 1,
+                        cv2.LINE_AA)  # fmt: skip
     for s, name in enumerate(series):
         lx = w - RIGHT - 150 - 110 * (len(series) - 1 - s)
         colour = COLOURS[s % len(COLOURS)]
