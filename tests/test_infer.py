@@ -22,7 +22,7 @@ from aydiv_cli.model.build import build_detector
 from aydiv_cli.predictions import read_predictions
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
-from aydiv_cli.viz import GT_COLOUR, BevCanvas, safe_name
+from aydiv_cli.viz import GT_COLOUR, BevCanvas, camera_scale, safe_name
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -109,11 +109,13 @@ def test_infer_writes_predictions_av2_and_pictures(run, tmp_path):
         assert (bev.reshape(-1, 3) != 18).any(1).mean() > 0.02  # points, rings, boxes
         cam = f.cameras[0]
         pic = cv2.imread(str(viz / f"{safe_name(f.frame_id)}_front.png"))
-        assert pic.shape == (cam.height, cam.width, 3)
+        k = camera_scale(cam.width)  # small cameras are enlarged to >= 1024 px wide
+        assert pic.shape == (cam.height * k, cam.width * k, 3) and cam.width * k >= 1024
         labelled = [lb in loaded.preset.dataset.classes for lb in f.boxes.label]
         if any(labelled):
             assert (bev.reshape(-1, 3) == GT_COLOUR).all(1).sum() > 20
-            changed = np.abs(pic.astype(int) - cam.decode()[:, :, ::-1]).sum(-1) > 30
+            image = cv2.resize(cam.decode()[:, :, ::-1], None, fx=k, fy=k)
+            changed = np.abs(pic.astype(int) - image).sum(-1) > 30
             assert changed.sum() > 50  # projected boxes drawn over the image
 
 

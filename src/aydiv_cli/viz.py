@@ -246,7 +246,7 @@ def _draw_camera_points(img, cam: CameraImage, points, k: int, max_depth: float)
     uv, depth = uv[order], depth[order]
     px = np.floor((uv + 0.5) * k).astype(np.int64)
     colours = depth_bgr(depth, max_depth)
-    dot = 2 if k >= 2 else 1
+    dot = 2  # 2x2 dots: visible over a photograph
     h, w = img.shape[:2]
     for dr in range(dot):  # a loop over the dot's pixel offsets
         for dc in range(dot):

@@ -30,11 +30,12 @@ def _cached_splits(cache_dir: Path, dataset: str) -> list[str]:
     return sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.is_dir() else []
 
 
-def open_cache(loaded, cache_dir: Path, split: str, out: Output, preset_ref: str):
+def open_cache(loaded, cache_dir: Path, split: str, out: Output, preset_ref: str, asked: bool):
     """The split's frame cache; a synthetic one is generated when missing, a real one not
-    converted yet is a usage error naming the cached splits and the convert command."""
+    converted yet is a usage error naming the cached splits and the convert command
+    (`asked`: the split came from --split, not from the preset's eval.split)."""
     from aydiv_cli.cache.reader import open_split
-    from aydiv_cli.convert import ensure_split
+    from aydiv_cli.convert import ensure_split, make_source
 
     dataset = loaded.preset.dataset.name
     cache = open_split(cache_dir, dataset, split)
@@ -43,11 +44,16 @@ def open_cache(loaded, cache_dir: Path, split: str, out: Output, preset_ref: str
     if loaded.preset.source.stage_class("source").needs_source_dir:
         have = _cached_splits(cache_dir, dataset)
         there = f"cached: {', '.join(have)}" if have else "nothing is cached"
+        what = f"--split {split}" if asked else f"split {split!r} (the preset's eval.split)"
         raise UsageError(
-            f"--split {split}: no frame cache of split {split!r} for preset {preset_ref!r} in "
+            f"{what}: no frame cache of split {split!r} for preset {preset_ref!r} in "
             f"{cache_dir / dataset} ({there}); convert it with: aydiv convert --preset "
             f"{preset_ref} --split {split} --source-dir DIR --cache-dir {cache_dir}"
         )
+    source = make_source(loaded, None, "fail")
+    if split not in source.splits():
+        have = ", ".join(source.splits())
+        raise UsageError(f"--split {split}: source {source.name!r} has no split (it has: {have})")
     return ensure_split(loaded, cache_dir, split, out, preset_ref)
 
 
@@ -97,7 +103,7 @@ def show(
     out = Output(json_mode)
     loaded = loader.load(preset, overrides or [])
     cache_split = resolve_split(loaded, split)
-    cache = open_cache(loaded, cache_dir, cache_split, out, preset)
+    cache = open_cache(loaded, cache_dir, cache_split, out, preset, split is not None)
     shown = show_frame(cache, cache_split, loaded.preset, out_dir, frame, index, pred)
     drawn = "" if shown.predictions is None else f", {shown.predictions} predicted"
     out.info(
