@@ -245,3 +245,19 @@ def test_waymo_synthetic_segment(tmp_path):
     assert len(doc["files"]) == 6  # BEV + 5 cameras
     per_cam = lidar_and_boxes_in_cameras(doc, frame, lambda c: c.decode()[:, :, ::-1])
     assert per_cam["FRONT"][0] > 1000 and sum(gt for _, gt in per_cam.values()) > 100
+
+
+def test_undecodable_camera_image_exit_1_before_writing(synth, tmp_path, monkeypatch):
+    real = FrameCache.__getitem__
+
+    def broken(self, i):
+        frame = real(self, i)
+        frame.cameras[0].image = b"not a jpeg"
+        return frame
+
+    monkeypatch.setattr(FrameCache, "__getitem__", broken)
+    r = invoke("--preset", "synth-tiny", "--split", "val", "--cache-dir", synth["cache"],
+               "--out", tmp_path / "out")  # fmt: skip
+    line = one_error_line(r, 1)
+    assert f"frame {synth['val'].frame_ids[0]!r}: camera front: image bytes do not decode" in line
+    assert not (tmp_path / "out").exists()

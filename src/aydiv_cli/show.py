@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from aydiv_cli.cache.reader import FrameCache
-from aydiv_cli.errors import UsageError
+from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.predictions import read_predictions
 from aydiv_cli.viz import write_frame_pictures
 
@@ -93,6 +93,11 @@ def show_frame(
     boxes = labels = scores = None
     if pred is not None:
         boxes, labels, scores = frame_predictions(pred, classes, cache, split, frame.frame_id)
+    for cam in frame.cameras:  # a bad image is named before anything is written
+        try:
+            cam.decode()
+        except ValueError as e:
+            raise DataError(f"{cache.path}: frame {frame.frame_id!r}: {e}") from None
     out_dir.mkdir(parents=True, exist_ok=True)
     files = write_frame_pictures(
         out_dir, frame, preset.model.voxel.point_range, boxes, labels, scores, classes,

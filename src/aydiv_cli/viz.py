@@ -186,14 +186,16 @@ def bev_picture(
         _put_labels(img, np.round(rear + [0, 14]), names, colours, 0.35)
     anchor = np.round(canvas.to_px(pb[:, :2]))
     _put_labels(img, anchor, _pred_texts(classes, pl, ps), [class_colour(c) for c in pl], 0.35)
-    _legend(img, classes)
+    _legend(img, classes, other=not mapped.all())
     if pred_boxes is not None:
         threshold_note(img, min_score, 0.4)
     return img
 
 
-def _legend(img, classes) -> None:
+def _legend(img, classes, other: bool = False) -> None:
     items = [("ground truth", GT_COLOUR)] + [(c, class_colour(i)) for i, c in enumerate(classes)]
+    if other:  # ground truth of categories outside the preset's classes
+        items.insert(1, ("(other category)", UNMAPPED_COLOUR))
     for i, (name, colour) in enumerate(items):
         y = 16 + 16 * i
         cv2.rectangle(img, (8, y - 9), (20, y + 1), colour, -1)
