@@ -268,6 +268,37 @@ def convert_split(
     return summary
 
 
+def _differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested dicts (a key missing on one side
+    differs)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        keys = sorted(set(a) | set(b), key=str)
+        return [d for k in keys for d in _differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def _check_generated_from(cache: FrameCache, loaded: LoadedPreset, path: Path) -> None:
+    """A generated split is only reused for the source config that generated it: another
+    config (e.g. --set source.config.frames.train=1024) would otherwise train silently on the
+    old frames. One line naming the differing keys and the ways out."""
+    want = source_identity(loaded, None)
+    have = cache.manifest.data.get("source_hash")
+    if have is None or have == want["source_hash"]:
+        return
+    theirs = cache.manifest.data.get("source", {})
+    keys = _differing_keys(theirs.get("config", {}), want["source"]["config"])
+    if theirs.get("limit") != want["source"]["limit"]:
+        keys.append("limit")
+    shown = ", ".join(f"source.config.{k}" if k != "limit" else "--limit" for k in keys[:4])
+    more = f" (+{len(keys) - 4} more)" if len(keys) > 4 else ""
+    raise DataError(
+        f"{path}: generated with another source config ({shown or 'source'}{more} "
+        f"{'differs' if len(keys) == 1 else 'differ'}); "
+        f"use --set dataset.name=NEW_NAME or another --cache-dir, or delete {path} to "
+        f"generate it again"
+    )
+
+
 def ensure_split(
     loaded: LoadedPreset, cache_dir: Path, split: str, out: Output, preset_ref: str | None = None
 ) -> FrameCache:
@@ -278,9 +309,12 @@ def ensure_split(
     checksum error (with its rebuild command) propagates."""
     path = split_dir(cache_dir, loaded.preset.dataset.name, split)
     cache = open_split(cache_dir, loaded.preset.dataset.name, split)
+    generative = not loaded.preset.source.stage_class("source").needs_source_dir
     if cache is not None:
+        if generative:
+            _check_generated_from(cache, loaded, path)
         return cache
-    if loaded.preset.source.stage_class("source").needs_source_dir:
+    if not generative:
         ref = preset_ref or loaded.preset.name
         raise DataError(
             f"{path}: no complete frame cache for preset {loaded.preset.name!r} split "
