@@ -15,6 +15,7 @@ from pathlib import Path
 
 LAYERS: list[tuple[str, list[str]]] = [
     ("base", ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli.content_hash", "aydiv_cli"]),
+    ("progress lines", ["aydiv_cli.plain_progress"]),
     (
         "primitives",
         [

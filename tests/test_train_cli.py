@@ -53,7 +53,9 @@ def test_ctrl_c_writes_a_resumable_checkpoint(micro, tmp_path):
     assert rc == 130, stderr[-2000:]
     assert "Traceback" not in stderr
     flat = " ".join(stderr.replace(f"--out \n{run}", f"--out {run}").split())
-    assert f"continue with: aydiv train --out {run} --resume" in flat
+    hint = (f"continue with: aydiv train --preset {preset} --out {run} --cache-dir {cache} "
+            "--set train.epochs=3 --set train.val.every=0 --resume")  # fmt: skip
+    assert hint in flat, flat[-600:]
     ck = load_checkpoint(run / "checkpoints/last.pt")
     done = [r["global_step"] for r in read_jsonl(log) if r["kind"] == "step"]
     k = ck["global_step"]

@@ -1,7 +1,8 @@
 """Where output goes: machine-readable results on stdout, everything human on stderr.
 
-A rich progress bar is shown only when stderr is a terminal and `--json` is off, so shell
-scripts and CI logs stay quiet and parseable.
+Under `--json` stdout holds exactly one JSON document and stderr the same human output
+(tables, messages, progress) as without it. Progress is a rich bar when stderr is a
+terminal, else a plain line every few seconds (`plain_progress`), so CI logs show life.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from rich.progress import (
 )
 from rich.text import Text
 
+from aydiv_cli.plain_progress import ProgressLines, period
+
 # Off a terminal (pipes, CI logs) rich would wrap tables at 80 columns; use a wider page.
 stderr = Console(stderr=True, highlight=False, width=None if sys.stderr.isatty() else 160)
 stdout = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
@@ -43,8 +46,8 @@ class RateColumn(ProgressColumn):
 class Bar:
     """A progress handle; a no-op when progress display is off."""
 
-    def __init__(self, progress: Progress | None, task_id=None):
-        self._progress, self._task = progress, task_id
+    def __init__(self, progress: Progress | None, task_id=None, lines: ProgressLines | None = None):
+        self._progress, self._task, self._lines = progress, task_id, lines
         self.count = 0
         self.started = time.perf_counter()
 
@@ -52,10 +55,14 @@ class Bar:
         self.count += n
         if self._progress is not None:
             self._progress.update(self._task, advance=n, **fields)
+        if self._lines is not None:
+            self._lines.advance(self.count, fields.get("status"))
 
     def update(self, **fields) -> None:
         if self._progress is not None:
             self._progress.update(self._task, **fields)
+        if self._lines is not None and "status" in fields:
+            self._lines.status = fields["status"]
 
     @property
     def seconds(self) -> float:
@@ -65,12 +72,22 @@ class Bar:
 class Output:
     """Per-command output policy: `--json` mode or human mode."""
 
+    #: no progress at all (the non-zero ranks of a distributed run)
+    quiet = False
+
     def __init__(self, json_mode: bool = False):
         self.json_mode = json_mode
 
     @property
     def show_progress(self) -> bool:
-        return not self.json_mode and stderr.is_terminal
+        """A live display on stderr (a terminal), with or without --json."""
+        return not self.quiet and stderr.is_terminal
+
+    def lines(self, description: str, total: int | None, unit: str) -> ProgressLines | None:
+        """Plain progress lines for a loop off a terminal (None on one, or when quiet)."""
+        if self.quiet or stderr.is_terminal:
+            return None
+        return ProgressLines(description, total, unit, period(), self.info)
 
     def info(self, message: str) -> None:
         stderr.print(escape(message), soft_wrap=True)
@@ -91,7 +108,10 @@ class Output:
     @contextlib.contextmanager
     def progress(self, description: str, total: int | None, unit: str = "it") -> Iterator[Bar]:
         if not self.show_progress:
-            yield Bar(None)
+            lines = self.lines(description, total, unit)
+            yield Bar(None, lines=lines)
+            if lines is not None:
+                lines.finish()
             return
         columns = [
             TextColumn("[bold]{task.description}"),

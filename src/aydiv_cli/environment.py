@@ -206,14 +206,20 @@ def collect(cache_dir: Path | None = None) -> dict[str, Any]:
     }
 
 
-def write_run_record(run_dir: Path, argv: list[str] | None = None) -> Path:
+def write_run_record(
+    run_dir: Path, argv: list[str] | None = None, cache_dir: Path | None = None
+) -> Path:
     """Write `<run_dir>/run.json`: the command line, working directory, time and `collect()`.
-    A resumed run keeps its first record and appends the new command to `resumed`."""
+    A resumed run keeps its first record and appends the new command to `resumed`.
+    `cache_dir` (absolute) is what later `infer/eval --run` read the frames from: the
+    top-level key holds the latest training call's."""
     from aydiv_cli.atomic import write_text
 
     argv = list(sys.argv if argv is None else argv)
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     call = {"argv": argv, "command": shlex.join(argv), "cwd": os.getcwd(), "time": now}
+    if cache_dir is not None:
+        call["cache_dir"] = str(Path(cache_dir).resolve())
     path = Path(run_dir) / "run.json"
     record = None
     if path.is_file():
@@ -224,6 +230,8 @@ def write_run_record(run_dir: Path, argv: list[str] | None = None) -> Path:
     if isinstance(record, dict) and "command" in record:
         record.setdefault("resumed", []).append({**call, "aydiv": __version__,
                                                  "torch": torch.__version__})  # fmt: skip
+        if "cache_dir" in call:
+            record["cache_dir"] = call["cache_dir"]
     else:
         record = {**call, "environment": collect()}
     write_text(path, json.dumps(record, indent=2) + "\n")

@@ -2,7 +2,8 @@
 
 runs/NAME/
   preset.yaml            the resolved preset (every default filled in) that trained it
-  run.json               command line, working directory and environment (`aydiv doctor`)
+  run.json               command line, working directory, environment (`aydiv doctor`) and
+                         the frame cache directory it trained on (`cache_dir`)
   metrics.jsonl          one JSON line per logged step / epoch (train)
   checkpoints/           epoch-NNNN.pt, last.pt, best.pt (train; atomic writes)
   predictions/<split>.parquet   (infer)
@@ -12,6 +13,7 @@ runs/NAME/
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +55,25 @@ class RunDir:
     @property
     def best_checkpoint(self) -> Path:
         return self.checkpoints / "best.pt"
+
+    @property
+    def record_file(self) -> Path:
+        return self.path / "run.json"
+
+    def recorded_cache_dir(self) -> Path | None:
+        """The frame cache directory run.json records (None: not recorded, an older run)."""
+        if not self.record_file.is_file():
+            return None
+        try:
+            record = json.loads(self.record_file.read_text())
+        except (OSError, ValueError) as e:  # ValueError: not JSON, not UTF-8
+            raise DataError(f"{self.record_file}: unreadable ({e})") from None
+        value = record.get("cache_dir") if isinstance(record, dict) else None
+        if value is None:
+            return None
+        if not isinstance(value, str) or not value:
+            raise DataError(f"{self.record_file}: field cache_dir is not a path: {value!r}")
+        return Path(value)
 
     def predictions(self, split: str) -> Path:
         return self.path / "predictions" / f"{split}.parquet"

@@ -86,8 +86,8 @@ class RunResult:
 class _RowBar(Bar):
     """A progress handle that reports into the live table instead of drawing a bar."""
 
-    def __init__(self, res: RunResult, description: str, total: int | None, unit: str):
-        super().__init__(None)
+    def __init__(self, res: RunResult, description: str, total: int | None, unit: str, lines=None):
+        super().__init__(None, lines=lines)
         self.res, self.description, self.total, self.unit = res, description, total, unit
         self.status = ""
         self._show()
@@ -98,7 +98,7 @@ class _RowBar(Bar):
         self.res.activity = f"{self.description}: {self.count}{total} {self.unit}{status}"
 
     def advance(self, n: int = 1, **fields) -> None:
-        super().advance(n)
+        super().advance(n, **fields)
         self.status = fields.get("status", self.status)
         self._show()
 
@@ -123,7 +123,10 @@ class _RowOutput(Output):
 
     @contextlib.contextmanager
     def progress(self, description: str, total: int | None, unit: str = "it"):
-        yield _RowBar(self.res, description, total, unit)
+        lines = self.lines(description, total, unit)  # off a terminal; info() adds the label
+        yield _RowBar(self.res, description, total, unit, lines)
+        if lines is not None:
+            lines.finish()
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child

@@ -7,6 +7,7 @@ import os
 import typer
 
 from aydiv_cli import __version__
+from aydiv_cli.cli import completion, option_rules
 
 app = typer.Typer(
     name="aydiv",
@@ -14,7 +15,8 @@ app = typer.Typer(
     "(GCFAT, SFFA, VGA on Voxel R-CNN).",
     context_settings={"help_option_names": ["-h", "--help"]},
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=False,  # the app's own --install-completion / --show-completion SHELL
+    cls=option_rules.AydivGroup,
     pretty_exceptions_enable=False,
     rich_markup_mode="rich",
 )
@@ -43,8 +45,38 @@ def _root(
         help="check cache shards against their sha256: full (every first open), fast "
         "(default: once, then while unchanged), off (env AYDIV_VERIFY)",
     ),
+    progress_seconds: float | None = typer.Option(
+        None,
+        "--progress-seconds",
+        min=0.0,
+        metavar="S",
+        help="off a terminal, long commands log a progress line every S seconds (default 30, "
+        "0: none; env AYDIV_PROGRESS_SECONDS)",
+    ),
+    show_completion: str | None = typer.Option(
+        None,
+        "--show-completion",
+        metavar="SHELL",
+        callback=completion.show,
+        is_eager=True,
+        expose_value=False,
+        help=completion.SHOW_HELP,
+    ),
+    install_completion: str | None = typer.Option(
+        None,
+        "--install-completion",
+        metavar="SHELL",
+        callback=completion.install,
+        is_eager=True,
+        expose_value=False,
+        help=completion.INSTALL_HELP,
+    ),
 ) -> None:
     """LiDAR + camera 3D object detection with the AYDIV architecture."""
+    if progress_seconds is not None:
+        from aydiv_cli.plain_progress import PERIOD_ENV
+
+        os.environ[PERIOD_ENV] = f"{progress_seconds:g}"  # worker processes see it too
     if verify is not None:
         from aydiv_cli.cache.verify import MODES, VERIFY_ENV
 
@@ -77,6 +109,8 @@ def _register() -> None:
     app.add_typer(presets_cmd.app, name="presets")
     app.add_typer(stages_cmd.app, name="stages")
     app.command("doctor", epilog=doctor_cmd.EXAMPLE)(doctor_cmd.doctor)
+    option_rules.apply(app)
+    completion.register()
 
 
 _register()

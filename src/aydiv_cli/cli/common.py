@@ -44,6 +44,17 @@ CacheDirOpt = Annotated[
         show_default=True,
     ),
 ]
+RunCacheDirOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--cache-dir",
+        metavar="DIR",
+        envvar="AYDIV_CACHE_DIR",
+        help="frame cache root (env AYDIV_CACHE_DIR) [default: the one the run trained on, "
+        f"else {DEFAULT_CACHE_DIR}]",
+        show_envvar=False,
+    ),
+]
 WorkersOpt = Annotated[
     int,
     typer.Option(

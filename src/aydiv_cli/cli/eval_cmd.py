@@ -24,7 +24,8 @@ from rich.text import Text
 from aydiv_cli import evaluate as M
 from aydiv_cli import registry
 from aydiv_cli.atomic import write_json
-from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, CacheDirOpt, JsonOpt, SetOpt, command
+from aydiv_cli.cli.common import DEFAULT_CACHE_DIR, JsonOpt, RunCacheDirOpt, SetOpt, command
+from aydiv_cli.cli.run_cache import run_cache_dir
 from aydiv_cli.console import Output
 from aydiv_cli.contracts.metric import MetricStage
 from aydiv_cli.convert import ensure_split
@@ -111,7 +112,7 @@ def eval_(
         ),
     ] = None,
     overrides: SetOpt = None,
-    cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
+    cache_dir: RunCacheDirOpt = None,
     split: Annotated[
         str | None,
         typer.Option("--split", metavar="SPLIT", help="split or role (default: eval.split)"),
@@ -176,6 +177,7 @@ def eval_(
         if preset is not None or gt is not None:
             raise UsageError("--run brings its own preset and ground truth: drop --preset/--gt")
         rundir = RunDir.open(run)
+        cache_dir = run_cache_dir(rundir, cache_dir, out)
         current = loader.load_run(rundir).preset.eval.metric.name
         loaded = loader.load_run(rundir, _preset_overrides(metric, cats, current) + overrides)
         split = split or loaded.preset.eval.split
@@ -193,6 +195,7 @@ def eval_(
     elif metric is None:
         raise UsageError("--gt needs --metric waymo|av2|kitti (or a --preset that names one)")
 
+    cache_dir = cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR
     stage = (
         M.metric_stage(loaded) if loaded is not None else _stage_from_raw(metric, cats, overrides)
     )

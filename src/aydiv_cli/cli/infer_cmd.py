@@ -10,11 +10,10 @@ import typer
 from rich.table import Table
 
 from aydiv_cli.cli.common import (
-    DEFAULT_CACHE_DIR,
-    CacheDirOpt,
     DeviceOpt,
     JsonOpt,
     LoaderWorkersOpt,
+    RunCacheDirOpt,
     SetOpt,
     command,
 )
@@ -27,6 +26,7 @@ from aydiv_cli.cli.merge_opts import (
     tta_report,
     tta_table,
 )
+from aydiv_cli.cli.run_cache import run_cache_dir
 from aydiv_cli.cli.train_cmd import ThreadsOpt, set_threads
 from aydiv_cli.console import Output
 from aydiv_cli.preset import loader
@@ -83,7 +83,7 @@ def infer(
     merge: MergeOpt = None,
     merge_iou: MergeIouOpt = None,
     source_dir: SourceDirOpt = None,
-    cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
+    cache_dir: RunCacheDirOpt = None,
     device: DeviceOpt = "auto",
     workers: LoaderWorkersOpt = 2,
     threads: ThreadsOpt = 1,
@@ -104,6 +104,7 @@ def infer(
     set_threads(threads)
     out = Output(json_mode)
     rundir = RunDir.open(run)
+    cache_dir = run_cache_dir(rundir, cache_dir, out)
     run_preset = loader.load_run(rundir, overrides or []).preset
     check_format(fmt, run_preset.dataset.classes, source_dir)
     cfg = merge_config(run_preset.infer.tta.merge, merge, merge_iou)

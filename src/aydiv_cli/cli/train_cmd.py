@@ -10,12 +10,14 @@ from rich.table import Table
 
 from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
-    CacheDirOpt,
     DeviceOpt,
     JsonOpt,
+    RunCacheDirOpt,
     SetOpt,
     command,
 )
+from aydiv_cli.cli.resume_hint import resume_command
+from aydiv_cli.cli.run_cache import run_cache_dir
 from aydiv_cli.console import Output
 from aydiv_cli.errors import UsageError
 from aydiv_cli.preset import loader
@@ -108,7 +110,7 @@ def train(
     ] = None,
     overrides: SetOpt = None,
     resume: ResumeOpt = False,
-    cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
+    cache_dir: RunCacheDirOpt = None,
     device: DeviceOpt = "auto",
     workers: TrainWorkersOpt = "auto",
     threads: ThreadsOpt = 0,
@@ -161,6 +163,10 @@ def train(
         loaded = loader.load(preset, overrides or [])
         ref = preset
     run_path = out_dir or Path("runs") / loaded.preset.name
+    if resume and RunDir(run_path).preset_file.is_file():
+        cache_dir = run_cache_dir(RunDir(run_path), cache_dir, out)
+    cache_dir = cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR
+    again = resume_command(preset, run_path, cache_dir, overrides or [])
     opts = TrainOptions(
         out=run_path,
         cache_dir=cache_dir,
@@ -189,14 +195,13 @@ def train(
     if summary.stopped == "interrupted":
         out.info(
             f"interrupted at step {summary.global_step}: wrote {summary.last_checkpoint}; "
-            f"continue with: aydiv train --out {summary.run} --resume"
+            f"continue with: {again}"
         )
         raise typer.Exit(130)
     if summary.stopped in ("max_steps", "budget"):
         out.info(
             f"stopped ({summary.stopped.replace('_', ' ')}) at step {summary.global_step} of "
-            f"{summary.total_steps}; continue with: aydiv train --out "
-            f"{summary.run} --resume"
+            f"{summary.total_steps}; continue with: {again}"
         )
 
 

@@ -249,7 +249,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         if ctx.is_main:
             if not opts.resume:
                 self.run_dir.write_preset(loaded)
-            write_run_record(self.run_dir.path)  # environment + command line (run.json)
+            write_run_record(self.run_dir.path, cache_dir=opts.cache_dir)  # run.json
             tb = self.run_dir.path / "tensorboard"
             self.log = RunLog(self.run_dir.log_file, tb, resume_step)
 

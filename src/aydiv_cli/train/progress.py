@@ -16,6 +16,8 @@ from aydiv_cli.console import Output
 class _Quiet(Output):
     """What non-zero ranks print: nothing."""
 
+    quiet = True
+
     def __init__(self):
         super().__init__(json_mode=True)
 
