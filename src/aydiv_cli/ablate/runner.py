@@ -400,8 +400,8 @@ class Ablation:
             sys.executable, "-m", "torch.distributed.run", "--standalone",
             f"--nproc_per_node={o.nproc_per_node}", "-m", "aydiv_cli", "train",
             "--preset", self.plan.preset_ref, "--out", str(spec.run_dir),
-            "--cache-dir", str(o.cache_dir), "--device", o.device, "--workers", str(o.workers),
-            "--threads", str(o.threads), "--json",
+            "--cache-dir", str(o.cache_dir), "--device", o.device,
+            "--loader-workers", str(o.workers), "--threads", str(o.threads), "--json",
         ]  # fmt: skip
         for text in spec.overrides:
             cmd += ["--set", text]

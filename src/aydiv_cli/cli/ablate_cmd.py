@@ -14,10 +14,12 @@ from aydiv_cli.cli.common import (
     DeviceOpt,
     JsonOpt,
     LoaderWorkersOpt,
+    OldLoaderWorkersOpt,
     PresetOpt,
     SetOpt,
     command,
 )
+from aydiv_cli.cli.loader_workers import loader_workers
 from aydiv_cli.cli.train_cmd import MaxMinutesOpt, ThreadsOpt, set_threads
 from aydiv_cli.console import Output
 
@@ -83,7 +85,8 @@ def ablate(
     max_minutes: MaxMinutesOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     device: DeviceOpt = "auto",
-    workers: LoaderWorkersOpt = 2,
+    workers: LoaderWorkersOpt = None,
+    old_workers: OldLoaderWorkersOpt = None,
     threads: ThreadsOpt = 1,
     json_mode: JsonOpt = False,
 ) -> None:
@@ -99,6 +102,7 @@ def ablate(
     from aydiv_cli.train import quiet_library_warnings
 
     out = Output(json_mode)
+    workers = loader_workers(workers, old_workers, out)
     spec, matrix_path = load_matrix(matrix)
     if out_dir is None:
         from aydiv_cli.preset import loader
@@ -131,12 +135,10 @@ def ablate(
             "shows what is done. Rerun the same command to continue."
         )
         raise typer.Exit(130) from None
-    if json_mode:
-        out.result(doc)
-    else:
-        if not ablation.shown_live:
-            out.show(ablation.__rich__())
-        out.info(f"wrote {', '.join(doc['files'].values())}")
+    if not ablation.shown_live:
+        out.show(ablation.__rich__())
+    out.info(f"wrote {', '.join(doc['files'].values())}")
+    out.result(doc)
 
 
 def _plan_doc(plan) -> dict:
@@ -173,9 +175,6 @@ def _plan_doc(plan) -> dict:
 
 def _show_plan(plan, out: Output) -> None:
     doc = _plan_doc(plan)
-    if out.json_mode:
-        out.result(doc)
-        return
     t = Table(title=f"aydiv ablate --dry-run: {plan.matrix_path.stem} on {plan.preset_ref}")
     for col in ("row", "seed", "state", "preset", "run dir", "overrides (after the global ones)"):
         t.add_column(col, overflow="fold")
@@ -200,3 +199,4 @@ def _show_plan(plan, out: Output) -> None:
         + (f" ({shared} more share another row's preset)" if shared else "")
         + "; nothing trained (--dry-run)"
     )
+    out.result(doc)

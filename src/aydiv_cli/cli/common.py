@@ -62,10 +62,17 @@ WorkersOpt = Annotated[
     ),
 ]
 LoaderWorkersOpt = Annotated[
-    int,
+    str | None,
     typer.Option(
-        "--workers", min=0, metavar="N", help="DataLoader worker processes (0: in-process)"
+        "--loader-workers",
+        metavar="N|auto",
+        help="DataLoader worker processes (0: in-process; auto: 1 per 8 cores, 1 to 4) "
+        "[default: auto]",
     ),
+]
+OldLoaderWorkersOpt = Annotated[
+    str | None,
+    typer.Option("--workers", metavar="N|auto", hidden=True, help="old name of --loader-workers"),
 ]
 DeviceOpt = Annotated[
     str, typer.Option("--device", metavar="auto|cpu|cuda", help="where to compute")

@@ -116,16 +116,14 @@ def convert(
         )
         summaries.append(summary)
     problems = outcome_problems(summaries)
-    if json_mode:
-        out.result(
-            {
-                "preset": loaded.preset.name,
-                "preset_hash": loaded.hash,
-                "splits": [s.as_dict() for s in summaries],
-            }
-        )
-    else:
-        show_summary(out, loaded, cache_dir, summaries)
+    show_summary(out, loaded, cache_dir, summaries)
+    out.result(
+        {
+            "preset": loaded.preset.name,
+            "preset_hash": loaded.hash,
+            "splits": [s.as_dict() for s in summaries],
+        }
+    )
     if problems:
         raise DataError("\n".join(problems))
 
@@ -163,9 +161,6 @@ def show_summary(out: Output, loaded, cache_dir: Path, summaries) -> None:
 
 def show_status(out: Output, rows: list[dict]) -> None:
     """`convert --status`: per split, what the manifest records (skipped units with why)."""
-    if out.json_mode:
-        out.result({"splits": rows})
-        return
     table = Table(title="aydiv convert --status")
     for col in ("split", "state", "frames", "units done/all", "missing", "skipped"):
         table.add_column(col, justify="right" if col in ("frames",) else "left")
@@ -183,3 +178,4 @@ def show_status(out: Output, rows: list[dict]) -> None:
         for unit, items in r["skipped_units"].items():
             for item in items:
                 out.warn(f"{r['split']}: unit {unit} skipped {item['file']}: {item['reason']}")
+    out.result({"splits": rows})

@@ -79,7 +79,7 @@ def depth(
     overrides: SetOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     workers: WorkersOpt = 1,
-    device: DeviceOpt = "cpu",
+    device: DeviceOpt = "auto",
     viz: VizOpt = None,
     viz_frames: VizFramesOpt = 4,
     json_mode: JsonOpt = False,
@@ -108,16 +108,6 @@ def depth(
         summaries.append(summary)
         if viz is not None and viz_frames > 0:
             _cache_pictures(loaded, cache_dir, s, stage, viz, viz_frames, out, preset)
-    if json_mode:
-        out.result(
-            {
-                "preset": loaded.preset.name,
-                "preset_hash": loaded.hash,
-                "method": stage.name,
-                "splits": [s.as_dict() for s in summaries],
-            }
-        )
-        return
     table = Table(title=f"aydiv depth: {loaded.preset.name} ({stage.name}) -> {cache_dir}")
     cols = ("split", "frames", "images", "sparse px", "dense px", "shards new/done", "frames/s")
     for col in (*cols, "seconds", "state"):
@@ -142,6 +132,14 @@ def depth(
                 f"{s.split}: {s.frames_without_cameras} frames without cameras and "
                 f"{s.frames_without_points} without points have empty depth entries"
             )
+    out.result(
+        {
+            "preset": loaded.preset.name,
+            "preset_hash": loaded.hash,
+            "method": stage.name,
+            "splits": [s.as_dict() for s in summaries],
+        }
+    )
 
 
 def _cache_pictures(loaded, cache_dir, split, stage, viz_dir, n, out, preset_ref) -> None:
@@ -207,9 +205,6 @@ def train(
     check_run_dir(run_dir, resume)
     frames = ensure_split(loaded, cache_dir, loaded.preset.dataset.splits.train, out, preset)
     summary = train_depth(loaded, frames, run_dir, out, device, resume, stop_at)
-    if json_mode:
-        out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
-        return
     table = Table(title=f"aydiv depth train: {loaded.preset.name}")
     for col in ("steps", "images", "supervision", "device", "last loss", "steps/s", "seconds"):
         table.add_column(col, justify="right")
@@ -230,6 +225,7 @@ def train(
         ckpt = summary["checkpoint"]
         hint = "" if out_dir is None else f" --set depth.method.config.checkpoint={ckpt}"
         out.info(f"to score it: aydiv depth eval --preset {preset} --method learned{hint}")
+    out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
 
 
 @app.command("eval", epilog=EVAL_EXAMPLE)
@@ -250,7 +246,7 @@ def evaluate(
     ] = None,
     overrides: SetOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
-    device: DeviceOpt = "cpu",
+    device: DeviceOpt = "auto",
     viz: VizOpt = None,
     viz_frames: VizFramesOpt = 4,
     json_mode: JsonOpt = False,
@@ -266,9 +262,6 @@ def evaluate(
     res = evaluate_depth(
         loaded, cache_dir, split, out, stage, gt, viz, viz_frames if viz else 0, preset
     )
-    if json_mode:
-        out.result({"preset_hash": loaded.hash, **res})
-        return
     table = Table(
         title=f"aydiv depth eval: {res['preset']} {res['split']} ({res['method']}, GT "
         f"{res['gt']} <= {res['max_depth']:g} m, {res['images']} images)"
@@ -298,3 +291,4 @@ def evaluate(
         out.info(f"{res['ms_per_image']:.1f} ms per image for {res['method']}")
     if res["pictures"]:
         out.info(f"{res['pictures']} depth pictures in {viz}")
+    out.result({"preset_hash": loaded.hash, **res})

@@ -45,17 +45,15 @@ def doctor(cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR, json_mode: JsonOpt = Fals
 
     out = Output(json_mode)
     env = environment.collect(cache_dir)
-    out.result(env)
-    if not json_mode:
-        table = Table(title="aydiv doctor", show_header=False)
-        table.add_column("what", style="bold")
-        table.add_column("found", overflow="fold")
-        for k, v in _rows(env):
-            table.add_row(k, v)
-        out.show(table)
+    table = Table(title="aydiv doctor", show_header=False)
+    table.add_column("what", style="bold")
+    table.add_column("found", overflow="fold")
+    for k, v in _rows(env):
+        table.add_row(k, v)
+    out.show(table)
     for w in env["warnings"]:
         out.warn(w)
+    out.result(env)
     if env["problems"]:
         raise AydivError("\n".join(env["problems"]))
-    if not json_mode:
-        out.info("everything a run needs is in place")
+    out.info("everything a run needs is in place")

@@ -106,9 +106,6 @@ def ensemble(
         "seconds": round(seconds, 3),
         "files": written,
     }
-    if json_mode:
-        out.result(doc)
-        return
     t = Table(title=f"aydiv ensemble ({cfg.method}, IoU {cfg.iou:g})")
     for col in ("input", "weight", "boxes"):
         t.add_column(col, justify="left" if col == "input" else "right")
@@ -119,3 +116,4 @@ def ensemble(
     for k, v in written.items():
         if k != "predictions":
             out.info(f"wrote {k}: {v}")
+    out.result(doc)

@@ -13,10 +13,12 @@ from aydiv_cli.cli.common import (
     DeviceOpt,
     JsonOpt,
     LoaderWorkersOpt,
+    OldLoaderWorkersOpt,
     RunCacheDirOpt,
     SetOpt,
     command,
 )
+from aydiv_cli.cli.loader_workers import loader_workers
 from aydiv_cli.cli.merge_opts import (
     FormatOpt,
     MergeIouOpt,
@@ -33,7 +35,7 @@ from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
 EXAMPLE = (
-    "Example: aydiv infer --run runs/tiny --split val --viz runs/tiny/viz --workers 2 "
+    "Example: aydiv infer --run runs/tiny --split val --viz runs/tiny/viz --loader-workers 2 "
     "(then: aydiv eval --run runs/tiny); TTA: aydiv infer --run runs/tiny "
     "--tta flip_y,rot:-0.3927,rot:0.3927 --merge wbf --out runs/tiny/predictions/val-tta.parquet"
 )
@@ -85,7 +87,8 @@ def infer(
     source_dir: SourceDirOpt = None,
     cache_dir: RunCacheDirOpt = None,
     device: DeviceOpt = "auto",
-    workers: LoaderWorkersOpt = 2,
+    workers: LoaderWorkersOpt = None,
+    old_workers: OldLoaderWorkersOpt = None,
     threads: ThreadsOpt = 1,
     batch_size: Annotated[
         int | None,
@@ -103,6 +106,7 @@ def infer(
     quiet_library_warnings()
     set_threads(threads)
     out = Output(json_mode)
+    workers = loader_workers(workers, old_workers, out)
     rundir = RunDir.open(run)
     cache_dir = run_cache_dir(rundir, cache_dir, out)
     run_preset = loader.load_run(rundir, overrides or []).preset
@@ -140,9 +144,6 @@ def infer(
     }
     if done.tta is not None:
         doc["tta"] = tta_report(done.tta)
-    if json_mode:
-        out.result(doc)
-        return
     t = Table(title=f"aydiv infer: {p.name} {cache_split} ({checkpoint.name})")
     for col in ("frames", "boxes", "frames/s", "model frames/s", "device", "predictions"):
         t.add_column(col, justify="left" if col in ("device", "predictions") else "right")
@@ -156,6 +157,7 @@ def infer(
     for k, v in written.items():
         if k != "predictions":
             out.info(f"wrote {k}: {v}")
+    out.result(doc)
 
 
 def _pictures(directory: Path, limit, cache, res, preset, out: Output) -> int:

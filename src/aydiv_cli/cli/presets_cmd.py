@@ -28,15 +28,13 @@ def list_presets(json_mode: JsonOpt = False) -> None:
         rows.append(
             {"name": name, "base": raw.get("base"), "description": raw.get("description", "")}
         )
-    if json_mode:
-        out.result({"presets": rows})
-        return
     table = Table(title="built-in presets")
     for col in ("name", "base", "description"):
         table.add_column(col, overflow="fold")
     for r in rows:
         table.add_row(r["name"], r["base"] or "-", r["description"])
     out.show(table)
+    out.result({"presets": rows})
 
 
 @app.command(

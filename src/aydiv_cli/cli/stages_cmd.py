@@ -56,9 +56,6 @@ def list_stages(
     if kind is None:
         for b in registry.broken():
             rows.append({"kind": "?", "summary": "", "config": [], **b})
-    if json_mode:
-        out.result({"stages": rows})
-        return
     table = Table(title="aydiv stages", show_lines=False)
     for col in ("kind", "name", "origin", "config fields"):
         table.add_column(col, overflow="fold")
@@ -71,3 +68,4 @@ def list_stages(
             fields = f"[red]{r['error']}[/red]"
         table.add_row(r["kind"], r["name"], r["origin"], fields or "-")
     out.show(table)
+    out.result({"stages": rows})

@@ -12,10 +12,13 @@ from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
     DeviceOpt,
     JsonOpt,
+    LoaderWorkersOpt,
+    OldLoaderWorkersOpt,
     RunCacheDirOpt,
     SetOpt,
     command,
 )
+from aydiv_cli.cli.loader_workers import loader_workers
 from aydiv_cli.cli.resume_hint import resume_command
 from aydiv_cli.cli.run_cache import run_cache_dir
 from aydiv_cli.console import Output
@@ -56,14 +59,6 @@ DeterministicOpt = Annotated[
         "not deterministic with more)",
     ),
 ]
-TrainWorkersOpt = Annotated[
-    str,
-    typer.Option(
-        "--workers",
-        metavar="N|auto",
-        help="DataLoader worker processes (0: in-process; auto: 1 per 8 cores, 1 to 4)",
-    ),
-]
 
 
 def set_threads(n: int, deterministic: bool = False) -> int:
@@ -71,16 +66,6 @@ def set_threads(n: int, deterministic: bool = False) -> int:
     from aydiv_cli.cpu import set_threads as _set
 
     return _set(n, deterministic)
-
-
-def parse_workers(text: str) -> int:
-    from aydiv_cli.cpu import loader_workers
-
-    if text == "auto":
-        return loader_workers(None)
-    if not text.isdigit():
-        raise UsageError(f"--workers {text!r}: expected a number >= 0 or auto")
-    return int(text)
 
 
 ResumeOpt = Annotated[
@@ -112,7 +97,8 @@ def train(
     resume: ResumeOpt = False,
     cache_dir: RunCacheDirOpt = None,
     device: DeviceOpt = "auto",
-    workers: TrainWorkersOpt = "auto",
+    workers: LoaderWorkersOpt = None,
+    old_workers: OldLoaderWorkersOpt = None,
     threads: ThreadsOpt = 0,
     deterministic: DeterministicOpt = False,
     max_steps: Annotated[
@@ -150,8 +136,8 @@ def train(
     if deterministic and threads > 1:
         raise UsageError(f"--deterministic runs one compute thread; drop --threads {threads}")
     set_threads(threads, deterministic)
-    n_workers = parse_workers(workers)
     out = Output(json_mode)
+    n_workers = loader_workers(workers, old_workers, out)
     if preset is None and not resume:
         raise UsageError("give --preset NAME|FILE (or --resume with --out of an existing run)")
     if preset is None:
@@ -187,22 +173,20 @@ def train(
         if summary.stopped == "interrupted":
             raise typer.Exit(130)
         return
-    doc = summary.as_dict()
-    if json_mode:
-        out.result(doc)
-    else:
-        out.show(_table(summary))
+    out.show(_table(summary))
     if summary.stopped == "interrupted":
         out.info(
             f"interrupted at step {summary.global_step}: wrote {summary.last_checkpoint}; "
             f"continue with: {again}"
         )
-        raise typer.Exit(130)
-    if summary.stopped in ("max_steps", "budget"):
+    elif summary.stopped in ("max_steps", "budget"):
         out.info(
             f"stopped ({summary.stopped.replace('_', ' ')}) at step {summary.global_step} of "
             f"{summary.total_steps}; continue with: {again}"
         )
+    out.result(summary.as_dict())
+    if summary.stopped == "interrupted":
+        raise typer.Exit(130)
 
 
 def _table(s) -> Table:
