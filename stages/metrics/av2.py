@@ -12,10 +12,10 @@ from __future__ import annotations
 from typing import ClassVar
 
 from pydantic import Field
-from rich.table import Table
 
 from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.metrics.av2 import METRIC_NAMES, Av2Settings, evaluate_av2
+from aydiv_cli.metrics.class_table import class_table
 from aydiv_cli.registry import StageConfig
 
 
@@ -84,15 +84,15 @@ class Av2Metric(MetricStage):
         return MetricResult("av2", out.metrics, summary, ("mCDS", avg["CDS"]), details, curves)
 
     def tables(self, result: MetricResult) -> list:
-        table = Table(title="Argoverse 2, 3D detection")
-        table.add_column("category")
-        for m in METRIC_NAMES:
-            table.add_column(m, justify="right")
+        """One 80-column row per category (GT: boxes evaluated); long names wrap by class."""
         counts = result.details.get("counts", {})
-        table.add_column("GT (evaluated)", justify="right")
+        rows = []
         for key, row in result.metrics.items():
             c = counts.get(key)
             n = f"{c['num_gt_evaluated']}" if c else ""
-            style = "bold" if key == "AVERAGE_METRICS" else None
-            table.add_row(key, *(f"{row[m]:.3f}" for m in METRIC_NAMES), n, style=style)
+            rows.append((key, [*(f"{row[m]:.3f}" for m in METRIC_NAMES), n]))
+        title = "Argoverse 2, 3D detection (GT: ground-truth boxes evaluated)"
+        table = class_table(
+            title, "category", [*METRIC_NAMES, "GT"], rows, bold=frozenset({"AVERAGE_METRICS"})
+        )
         return [table]

@@ -16,10 +16,10 @@ from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
-from rich.table import Table
 
 from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
 from aydiv_cli.errors import UsageError
+from aydiv_cli.metrics.class_table import class_table
 from aydiv_cli.metrics.kitti import (
     DIFFICULTIES,
     KITTI_CLASSES,
@@ -121,16 +121,15 @@ class KittiMetric(MetricStage):
         return MetricResult("kitti", m, summary, (head, head_value), {"counts": out.counts}, curves)
 
     def tables(self, result: MetricResult) -> list:
-        table = Table(title="KITTI 3D object detection, AP (%)")
-        table.add_column("class / metric")
-        for lv in DIFFICULTIES:
-            table.add_column(f"{lv} R40", justify="right")
-        for lv in DIFFICULTIES:
-            table.add_column(f"{lv} R11", justify="right")
-        for key, row in result.metrics.items():
-            table.add_row(
+        """One 80-column row per class and metric; long names wrap by class."""
+        columns = [f"{lv} R40" for lv in DIFFICULTIES] + [f"{lv} R11" for lv in DIFFICULTIES]
+        rows = [
+            (
                 key,
-                *(f"{row[f'{lv}_R40']:.2f}" for lv in DIFFICULTIES),
-                *(f"{row[lv]:.2f}" for lv in DIFFICULTIES),
+                [f"{row[f'{lv}_R40']:.2f}" for lv in DIFFICULTIES]
+                + [f"{row[lv]:.2f}" for lv in DIFFICULTIES],
             )
-        return [table]
+            for key, row in result.metrics.items()
+        ]
+        title = "KITTI 3D object detection, AP (%)"
+        return [class_table(title, "class / metric", columns, rows)]

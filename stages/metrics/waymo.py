@@ -12,9 +12,9 @@ from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
-from rich.table import Table
 
 from aydiv_cli.contracts.metric import Curve, MetricResult, MetricStage
+from aydiv_cli.metrics.class_table import class_table
 from aydiv_cli.metrics.waymo import (
     DEFAULT_IOU,
     RANGE_BANDS,
@@ -120,22 +120,19 @@ class WaymoMetric(MetricStage):
         return MetricResult("waymo", m, summary, ("mAPH_L2", summary["mAPH_L2"]), details, curves)
 
     def tables(self, result: MetricResult) -> list:
+        """Two 80-column tables, one row per type (and level): AP / APH, then by range."""
         m = result.metrics
         types = self.types()
-        main = Table(title="Waymo Open Dataset, 3D detection (AP / APH)")
-        main.add_column("ALL (L2) mAPH", justify="right")
-        row = [f"{result.summary['mAPH_L2']:.4f}"]
+        rows = []
         for t in types:
-            for level in (1, 2):
-                main.add_column(f"{t} (L{level}) AP/APH", justify="right")
-                v = m[f"OBJECT_TYPE_TYPE_{t}_LEVEL_{level}"]
-                row.append(f"{v['AP']:.4f} / {v['APH']:.4f}")
-        main.add_row(*row)
-        ranges = Table(title="By range (3D centre distance, m): AP / APH")
-        ranges.add_column("type")
-        ranges.add_column("level")
-        for band in RANGE_BANDS:
-            ranges.add_column(band, justify="right")
+            v1, v2 = (m[f"OBJECT_TYPE_TYPE_{t}_LEVEL_{lv}"] for lv in (1, 2))
+            rows.append((t, [f"{v[k]:.4f}" for v in (v1, v2) for k in ("AP", "APH")]))
+        main = class_table(
+            f"Waymo Open Dataset, 3D detection: ALL (L2) mAPH {result.summary['mAPH_L2']:.4f}",
+            "type",
+            ["L1 AP", "L1 APH", "L2 AP", "L2 APH"],
+            rows,
+        )
         per_cutoff = result.details.get("per_cutoff", {})
 
         def cell(key):
@@ -144,8 +141,10 @@ class WaymoMetric(MetricStage):
                 return "-"  # neither GT nor predictions in this band
             return "{AP:.4f} / {APH:.4f}".format(**m[key])
 
-        for t in types:
-            for level in (1, 2):
-                cells = [cell(f"RANGE_TYPE_{t}_{band}_LEVEL_{level}") for band in RANGE_BANDS]
-                ranges.add_row(t, f"LEVEL_{level}", *cells)
-        return [main, ranges]
+        rows = [
+            (f"{t} L{lv}", [cell(f"RANGE_TYPE_{t}_{band}_LEVEL_{lv}") for band in RANGE_BANDS])
+            for t in types
+            for lv in (1, 2)
+        ]
+        title = "By range (3D centre distance, m): AP / APH"
+        return [main, class_table(title, "type, level", list(RANGE_BANDS), rows)]
