@@ -33,16 +33,20 @@ MethodOpt = Annotated[
     str | None,
     typer.Option(
         "--method",
+        metavar="NAME",
         help="depth stage: ip_basic | learned | none | a plugin's (default: the preset's "
         "depth.method)",
     ),
 ]
 VizOpt = Annotated[
     Path | None,
-    typer.Option("--viz", help="write coloured depth pictures beside the images into DIR"),
+    typer.Option(
+        "--viz", metavar="DIR", help="write coloured depth pictures beside the images into DIR"
+    ),
 ]
 VizFramesOpt = Annotated[
-    int, typer.Option("--viz-frames", min=0, help="frames (per split) to draw with --viz")
+    int,
+    typer.Option("--viz-frames", min=0, metavar="N", help="frames (per split) to draw with --viz"),
 ]
 
 app = typer.Typer(
@@ -68,13 +72,18 @@ def depth(
         typer.Option(
             "--preset",
             "-p",
+            metavar="NAME|FILE",
             help="built-in preset name (see `aydiv presets list`) or path to a YAML file",
         ),
     ] = None,
     method: MethodOpt = None,
     split: Annotated[
         list[str] | None,
-        typer.Option("--split", help="split(s) (repeatable; default: the preset's train and val)"),
+        typer.Option(
+            "--split",
+            metavar="SPLIT",
+            help="split(s) (repeatable; default: the preset's train and val)",
+        ),
     ] = None,
     overrides: SetOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
@@ -175,7 +184,9 @@ def train(
     preset: PresetOpt,
     out_dir: Annotated[
         Path | None,
-        typer.Option("--out", help="run directory (default: aydiv-data/runs/depth-<preset>)"),
+        typer.Option(
+            "--out", metavar="DIR", help="run directory (default: aydiv-data/runs/depth-<preset>)"
+        ),
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="continue from <out>/checkpoints/last.pt")
@@ -185,6 +196,7 @@ def train(
         typer.Option(
             "--stop-at",
             min=1,
+            metavar="STEP",
             help="stop (and checkpoint) after this step, e.g. to fit a time slot; "
             "--resume continues exactly",
         ),
@@ -234,12 +246,14 @@ def evaluate(
     preset: PresetOpt,
     method: MethodOpt = None,
     split: Annotated[
-        str | None, typer.Option("--split", help="split to score (default: the preset's val)")
+        str | None,
+        typer.Option("--split", metavar="SPLIT", help="split to score (default: the preset's val)"),
     ] = None,
     gt: Annotated[
         str | None,
         typer.Option(
             "--gt",
+            metavar="auto|dense|lidar",
             help="auto | dense (source's dense GT) | lidar (held-out points); "
             "default: the preset's depth.eval.gt",
         ),

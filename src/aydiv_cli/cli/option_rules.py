@@ -48,8 +48,8 @@ def _reject_repeats(command, ctx, args: list[str]) -> None:
         return
     seen: dict[str, int] = {}
     for param in order:
-        if not isinstance(param, TyperOption) or param.multiple or param.count:
-            continue
+        if not isinstance(param, TyperOption) or param.multiple or param.count or param.is_flag:
+            continue  # repeatable, or a flag (twice means the same as once)
         seen[param.name] = seen.get(param.name, 0) + 1
         if seen[param.name] == 2:
             name = max(param.opts, key=len)
