@@ -1,8 +1,8 @@
 """Rules every aydiv command's options follow, applied by the command classes of the app.
 
 - Help shows what a value is, never a Python type name: an option without an explicit
-  metavar gets one from its type (PATH, N, X, TEXT), a flag gets none (typer would print
-  `<bool>`, `<str>`, `<list[str]>`, `<int range>`).
+  metavar gets one from its type (PATH, N, X, TEXT), a flag gets none, a positional
+  argument only its name (typer would print `<bool>`, `<str>`, `<list[str]>`, `<int range>`).
 - An option that takes one value may be given once: `--preset a --preset b` is a usage error
   (exit 2) instead of silently keeping the last. Options marked repeatable (list-typed,
   click `multiple`) take every repeat.
@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typer.core import TyperCommand, TyperGroup, TyperOption
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 try:
     from typer._click.exceptions import UsageError as _ClickUsageError
@@ -34,10 +34,19 @@ def metavar_of(param) -> str:
     return {int: "N", float: "X"}.get(annotation, "TEXT")
 
 
+class _Argument(TyperArgument):
+    """A positional argument whose help shows its name (PRESET), not also a type (<str>)."""
+
+    def display_type_rich(self, ctx) -> str | None:
+        return None
+
+
 def _fill_metavars(params) -> None:
     for param in params:
         if isinstance(param, TyperOption) and param.metavar is None:
             param.metavar = metavar_of(param)
+        elif type(param) is TyperArgument:
+            param.__class__ = _Argument  # only the help rendering differs
 
 
 def _reject_repeats(command, ctx, args: list[str]) -> None:
