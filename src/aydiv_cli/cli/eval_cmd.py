@@ -221,7 +221,8 @@ def eval_(
     name, value = result.headline
     if errors is not None:
         out.show(Text("\n".join(delta_table(errors) + [""] + count_table(errors))))
-    out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions, {gt_source})")
+    out.info(f"{result.metric}: {name} = {value:.4f}  ({n_pred} predictions)")
+    out.info(f"ground truth: {gt_source}")  # a line of its own: paths are long
     if plots is not None:
         written = write_plots(result.curves, plots)
         out.info(f"wrote {len(written)} PR curves to {plots}")
