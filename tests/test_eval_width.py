@@ -60,7 +60,7 @@ def test_every_line_fits_80_columns(tmp_path, metric, labels, extra):
     text = "\n".join(lines)
     if metric == "waymo":
         assert "ALL (L2) mAPH" in text and "PEDESTRIAN L2" in text
-        (row,) = [ln for ln in lines if ln.split()[:1] == ["CYCLIST"] and "L1" not in ln]
+        (row,) = [ln for ln in lines if ln.split()[:1] == ["CYCLIST"] and ln.split()[1][0] != "L"]
         assert len(row.split()) == 5  # name, L1 AP, L1 APH, L2 AP, L2 APH: one row per class
     else:
         for name in AV2_LABELS:
