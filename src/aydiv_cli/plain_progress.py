@@ -69,7 +69,8 @@ class ProgressLines:
             done += f"/{self.total:,} {self.unit} ({100 * self.count / self.total:.0f}%)"
         else:
             done += f" {self.unit}"
-        parts = [f"{self.description}: {done}", _duration(elapsed), f"{rate:,.1f} {self.unit}/s"]
+        speed = f"{rate:,.1f}" if rate >= 1 else f"{rate:.3f}"  # slow steps: 0.040 steps/s
+        parts = [f"{self.description}: {done}", _duration(elapsed), f"{speed} {self.unit}/s"]
         if final:
             parts[0] += " done"
         elif self.total and rate > 0 and self.count < self.total:
