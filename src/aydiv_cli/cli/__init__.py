@@ -53,23 +53,11 @@ def _root(
         help="off a terminal, long commands log a progress line every S seconds (default 30, "
         "0: none; env AYDIV_PROGRESS_SECONDS)",
     ),
-    show_completion: str | None = typer.Option(
-        None,
-        "--show-completion",
-        metavar="SHELL",
-        callback=completion.show,
-        is_eager=True,
-        expose_value=False,
-        help=completion.SHOW_HELP,
+    show_completion: str | None = completion.option(
+        "--show-completion", completion.show, "print the shell completion script"
     ),
-    install_completion: str | None = typer.Option(
-        None,
-        "--install-completion",
-        metavar="SHELL",
-        callback=completion.install,
-        is_eager=True,
-        expose_value=False,
-        help=completion.INSTALL_HELP,
+    install_completion: str | None = completion.option(
+        "--install-completion", completion.install, "install shell completion"
     ),
 ) -> None:
     """LiDAR + camera 3D object detection with the AYDIV architecture."""

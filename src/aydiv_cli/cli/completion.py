@@ -63,5 +63,14 @@ def install(ctx: typer.Context, value: str | None) -> None:
     raise typer.Exit()
 
 
-SHOW_HELP = "print the shell completion script (bash, zsh, fish, powershell, pwsh, auto)"
-INSTALL_HELP = "install shell completion (bash, zsh, fish, powershell, pwsh, auto)"
+def option(name: str, callback, what: str):
+    """An eager root option `name SHELL` running `callback` (show or install)."""
+    return typer.Option(
+        None,
+        name,
+        metavar="SHELL",
+        callback=callback,
+        is_eager=True,
+        expose_value=False,
+        help=f"{what} (bash, zsh, fish, powershell, pwsh, auto)",
+    )

@@ -69,30 +69,25 @@ def _reject_repeats(command, ctx, args: list[str]) -> None:
             )
 
 
-class AydivCommand(TyperCommand):
+class _Rules:
+    """The help metavars and the repeat check, mixed into typer's command classes."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        _fill_metavars(params)
+        return params
+
+    def parse_args(self, ctx, args):
+        _reject_repeats(self, ctx, args)
+        return super().parse_args(ctx, args)
+
+
+class AydivCommand(_Rules, TyperCommand):
     """A subcommand with aydiv's option rules (module docstring)."""
 
-    def get_params(self, ctx):
-        params = super().get_params(ctx)
-        _fill_metavars(params)
-        return params
 
-    def parse_args(self, ctx, args):
-        _reject_repeats(self, ctx, args)
-        return super().parse_args(ctx, args)
-
-
-class AydivGroup(TyperGroup):
+class AydivGroup(_Rules, TyperGroup):
     """A command group (the app, `aydiv depth`) with aydiv's option rules."""
-
-    def get_params(self, ctx):
-        params = super().get_params(ctx)
-        _fill_metavars(params)
-        return params
-
-    def parse_args(self, ctx, args):
-        _reject_repeats(self, ctx, args)
-        return super().parse_args(ctx, args)
 
 
 def apply(app) -> None:
