@@ -94,6 +94,14 @@ def test_convert_and_depth_json_with_human_output(trained, tmp_path):
                "--cache-dir", cache, "--json")  # fmt: skip
     doc = ok_json(r)
     assert doc["overall"]["pixels"] > 0 and "aydiv depth eval: synth-micro val" in r.stderr
+    small = ["depth.train.batch_size=1", "depth.train.crop=[32,64]",
+             "depth.train.network.channels=[4,8]", "depth.train.steps=1"]  # fmt: skip
+    small = [a for s in small for a in ("--set", s)]
+    r = invoke("depth", "train", "--preset", trained["preset"], "--out", tmp_path / "depth-run",
+               "--cache-dir", trained["cache"], "--device", "cpu", *small, "--json")  # fmt: skip
+    doc = ok_json(r)
+    assert doc["step"] == 1 and doc["complete"]
+    assert "aydiv depth train: synth-micro" in r.stderr and "to score it:" in r.stderr
 
 
 @pytest.mark.parametrize(
