@@ -50,8 +50,8 @@ RunCacheDirOpt = Annotated[
         "--cache-dir",
         metavar="DIR",
         envvar="AYDIV_CACHE_DIR",
-        help="frame cache root (env AYDIV_CACHE_DIR) [default: the one the run trained on, "
-        f"else {DEFAULT_CACHE_DIR}]",
+        help="frame cache root (env AYDIV_CACHE_DIR; default: the one the run trained on, "
+        f"else {DEFAULT_CACHE_DIR})",
         show_envvar=False,
     ),
 ]
@@ -66,8 +66,8 @@ LoaderWorkersOpt = Annotated[
     typer.Option(
         "--loader-workers",
         metavar="N|auto",
-        help="DataLoader worker processes (0: in-process; auto: 1 per 8 cores, 1 to 4) "
-        "[default: auto]",
+        help="DataLoader worker processes (0: in-process; auto, the default: 1 per 8 "
+        "cores, 1 to 4)",
     ),
 ]
 OldLoaderWorkersOpt = Annotated[
