@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from aydiv_cli.cli import app
 from aydiv_cli.cli.common import DEFAULT_CACHE_DIR
+from aydiv_cli.cli.completion import bare_means_auto
 
 # what typer prints for an option without a metavar: <bool>, <str>, <list[str]>, <int range>
 TYPE_LEAK = re.compile(
@@ -162,3 +163,10 @@ def test_completion_requests_are_answered():
     assert r.exit_code == 0 and r.stdout.split() == ["--run"]
     r = invoke("--show-completion", "tcsh")
     assert r.exit_code == 2 and "expected one of bash, zsh, fish" in flat(r.stderr)
+
+
+def test_a_bare_completion_option_means_this_shell():
+    assert bare_means_auto(["--show-completion"]) == ["--show-completion", "auto"]
+    assert bare_means_auto(["--install-completion"]) == ["--install-completion", "auto"]
+    assert bare_means_auto(["--show-completion", "fish"]) == ["--show-completion", "fish"]
+    assert bare_means_auto(["train", "--preset", "x"]) == ["train", "--preset", "x"]

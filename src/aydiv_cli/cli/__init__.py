@@ -105,8 +105,10 @@ _register()
 
 
 def main() -> None:
+    import sys
+
     try:
-        app(prog_name="aydiv")
+        app(args=completion.bare_means_auto(sys.argv[1:]), prog_name="aydiv")
     except Exception as err:  # raised outside a command body (start-up, a callback)
         from aydiv_cli.cli.common import DEBUG_ENV, report_error, unexpected
 

@@ -2,9 +2,10 @@
 
 typer's own pair of flags only auto-detects the shell (and silently ignores a shell name
 after it), so the app declares these two options itself, each taking bash, zsh, fish,
-powershell, pwsh or auto (the shell this process runs under), and uses typer's completion
-scripts and installers. Completion requests (`_AYDIV_COMPLETE=complete_bash ...`) are
-answered by typer's command classes as usual once its completion classes are registered.
+powershell, pwsh or auto (the shell this process runs under; also what a bare
+`aydiv --install-completion` means), and uses typer's completion scripts and installers.
+Completion requests (`_AYDIV_COMPLETE=complete_bash ...`) are answered by typer's command
+classes as usual once its completion classes are registered.
 """
 
 from __future__ import annotations
@@ -14,6 +15,13 @@ import typer
 SHELLS = ("bash", "zsh", "fish", "powershell", "pwsh")
 PROG = "aydiv"
 COMPLETE_VAR = "_AYDIV_COMPLETE"
+
+
+def bare_means_auto(argv: list[str]) -> list[str]:
+    """`aydiv --install-completion` (typer's familiar spelling, no shell) means `... auto`."""
+    if argv and argv[-1] in ("--install-completion", "--show-completion"):
+        return [*argv, "auto"]
+    return argv
 
 
 def register() -> None:
