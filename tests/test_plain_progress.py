@@ -57,3 +57,23 @@ def test_period_from_the_environment(monkeypatch):
         monkeypatch.setenv(PERIOD_ENV, bad)
         with pytest.raises(UsageError, match=PERIOD_ENV):
             period()
+
+
+def test_console_progress_off_a_terminal_logs_lines(monkeypatch, capsys):
+    """`Output.progress` and an ablation row's progress (labelled) write the lines to stderr."""
+    from aydiv_cli.ablate.runner import RunResult, _RowOutput
+    from aydiv_cli.console import Output
+
+    monkeypatch.setenv(PERIOD_ENV, "0.000001")
+    for out in (Output(json_mode=True), _RowOutput(False, RunResult(), "full/seed-0")):
+        with out.progress("epoch 1/2", 4, "frames") as bar:
+            bar.advance(2, status="loss 0.700")
+            bar.advance(2)
+    err = " ".join(capsys.readouterr().err.split())
+    assert "epoch 1/2: 2/4 frames (50%)" in err and "loss 0.700" in err
+    assert "[full/seed-0] epoch 1/2: 2/4 frames (50%)" in err
+    assert err.count("epoch 1/2: 4/4 frames (100%) done") == 2
+    monkeypatch.setenv(PERIOD_ENV, "0")
+    with Output().progress("quiet", 3, "frames") as bar:
+        bar.advance(3)
+    assert capsys.readouterr().err == ""
