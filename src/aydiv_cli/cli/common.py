@@ -44,6 +44,17 @@ CacheDirOpt = Annotated[
         show_default=True,
     ),
 ]
+RunCacheDirOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--cache-dir",
+        metavar="DIR",
+        envvar="AYDIV_CACHE_DIR",
+        help="frame cache root (env AYDIV_CACHE_DIR; default: the one the run trained on, "
+        f"else {DEFAULT_CACHE_DIR})",
+        show_envvar=False,
+    ),
+]
 WorkersOpt = Annotated[
     int,
     typer.Option(
@@ -51,10 +62,17 @@ WorkersOpt = Annotated[
     ),
 ]
 LoaderWorkersOpt = Annotated[
-    int,
+    str | None,
     typer.Option(
-        "--workers", min=0, metavar="N", help="DataLoader worker processes (0: in-process)"
+        "--loader-workers",
+        metavar="N|auto",
+        help="DataLoader worker processes (0: in-process; auto, the default: 1 per 8 "
+        "cores, 1 to 4)",
     ),
+]
+OldLoaderWorkersOpt = Annotated[
+    str | None,
+    typer.Option("--workers", metavar="N|auto", hidden=True, help="old name of --loader-workers"),
 ]
 DeviceOpt = Annotated[
     str, typer.Option("--device", metavar="auto|cpu|cuda", help="where to compute")

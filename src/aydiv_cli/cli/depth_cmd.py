@@ -33,16 +33,20 @@ MethodOpt = Annotated[
     str | None,
     typer.Option(
         "--method",
+        metavar="NAME",
         help="depth stage: ip_basic | learned | none | a plugin's (default: the preset's "
         "depth.method)",
     ),
 ]
 VizOpt = Annotated[
     Path | None,
-    typer.Option("--viz", help="write coloured depth pictures beside the images into DIR"),
+    typer.Option(
+        "--viz", metavar="DIR", help="write coloured depth pictures beside the images into DIR"
+    ),
 ]
 VizFramesOpt = Annotated[
-    int, typer.Option("--viz-frames", min=0, help="frames (per split) to draw with --viz")
+    int,
+    typer.Option("--viz-frames", min=0, metavar="N", help="frames (per split) to draw with --viz"),
 ]
 
 app = typer.Typer(
@@ -68,18 +72,23 @@ def depth(
         typer.Option(
             "--preset",
             "-p",
+            metavar="NAME|FILE",
             help="built-in preset name (see `aydiv presets list`) or path to a YAML file",
         ),
     ] = None,
     method: MethodOpt = None,
     split: Annotated[
         list[str] | None,
-        typer.Option("--split", help="split(s) (repeatable; default: the preset's train and val)"),
+        typer.Option(
+            "--split",
+            metavar="SPLIT",
+            help="split(s) (repeatable; default: the preset's train and val)",
+        ),
     ] = None,
     overrides: SetOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
     workers: WorkersOpt = 1,
-    device: DeviceOpt = "cpu",
+    device: DeviceOpt = "auto",
     viz: VizOpt = None,
     viz_frames: VizFramesOpt = 4,
     json_mode: JsonOpt = False,
@@ -108,16 +117,6 @@ def depth(
         summaries.append(summary)
         if viz is not None and viz_frames > 0:
             _cache_pictures(loaded, cache_dir, s, stage, viz, viz_frames, out, preset)
-    if json_mode:
-        out.result(
-            {
-                "preset": loaded.preset.name,
-                "preset_hash": loaded.hash,
-                "method": stage.name,
-                "splits": [s.as_dict() for s in summaries],
-            }
-        )
-        return
     table = Table(title=f"aydiv depth: {loaded.preset.name} ({stage.name}) -> {cache_dir}")
     cols = ("split", "frames", "images", "sparse px", "dense px", "shards new/done", "frames/s")
     for col in (*cols, "seconds", "state"):
@@ -142,6 +141,14 @@ def depth(
                 f"{s.split}: {s.frames_without_cameras} frames without cameras and "
                 f"{s.frames_without_points} without points have empty depth entries"
             )
+    out.result(
+        {
+            "preset": loaded.preset.name,
+            "preset_hash": loaded.hash,
+            "method": stage.name,
+            "splits": [s.as_dict() for s in summaries],
+        }
+    )
 
 
 def _cache_pictures(loaded, cache_dir, split, stage, viz_dir, n, out, preset_ref) -> None:
@@ -177,7 +184,9 @@ def train(
     preset: PresetOpt,
     out_dir: Annotated[
         Path | None,
-        typer.Option("--out", help="run directory (default: aydiv-data/runs/depth-<preset>)"),
+        typer.Option(
+            "--out", metavar="DIR", help="run directory (default: aydiv-data/runs/depth-<preset>)"
+        ),
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="continue from <out>/checkpoints/last.pt")
@@ -187,6 +196,7 @@ def train(
         typer.Option(
             "--stop-at",
             min=1,
+            metavar="STEP",
             help="stop (and checkpoint) after this step, e.g. to fit a time slot; "
             "--resume continues exactly",
         ),
@@ -207,9 +217,6 @@ def train(
     check_run_dir(run_dir, resume)
     frames = ensure_split(loaded, cache_dir, loaded.preset.dataset.splits.train, out, preset)
     summary = train_depth(loaded, frames, run_dir, out, device, resume, stop_at)
-    if json_mode:
-        out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
-        return
     table = Table(title=f"aydiv depth train: {loaded.preset.name}")
     for col in ("steps", "images", "supervision", "device", "last loss", "steps/s", "seconds"):
         table.add_column(col, justify="right")
@@ -230,6 +237,7 @@ def train(
         ckpt = summary["checkpoint"]
         hint = "" if out_dir is None else f" --set depth.method.config.checkpoint={ckpt}"
         out.info(f"to score it: aydiv depth eval --preset {preset} --method learned{hint}")
+    out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
 
 
 @app.command("eval", epilog=EVAL_EXAMPLE)
@@ -238,19 +246,21 @@ def evaluate(
     preset: PresetOpt,
     method: MethodOpt = None,
     split: Annotated[
-        str | None, typer.Option("--split", help="split to score (default: the preset's val)")
+        str | None,
+        typer.Option("--split", metavar="SPLIT", help="split to score (default: the preset's val)"),
     ] = None,
     gt: Annotated[
         str | None,
         typer.Option(
             "--gt",
+            metavar="auto|dense|lidar",
             help="auto | dense (source's dense GT) | lidar (held-out points); "
             "default: the preset's depth.eval.gt",
         ),
     ] = None,
     overrides: SetOpt = None,
     cache_dir: CacheDirOpt = DEFAULT_CACHE_DIR,
-    device: DeviceOpt = "cpu",
+    device: DeviceOpt = "auto",
     viz: VizOpt = None,
     viz_frames: VizFramesOpt = 4,
     json_mode: JsonOpt = False,
@@ -266,9 +276,6 @@ def evaluate(
     res = evaluate_depth(
         loaded, cache_dir, split, out, stage, gt, viz, viz_frames if viz else 0, preset
     )
-    if json_mode:
-        out.result({"preset_hash": loaded.hash, **res})
-        return
     table = Table(
         title=f"aydiv depth eval: {res['preset']} {res['split']} ({res['method']}, GT "
         f"{res['gt']} <= {res['max_depth']:g} m, {res['images']} images)"
@@ -298,3 +305,4 @@ def evaluate(
         out.info(f"{res['ms_per_image']:.1f} ms per image for {res['method']}")
     if res["pictures"]:
         out.info(f"{res['pictures']} depth pictures in {viz}")
+    out.result({"preset_hash": loaded.hash, **res})
