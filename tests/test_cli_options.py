@@ -57,9 +57,9 @@ def test_every_help_is_free_of_type_names():
         leaks = TYPE_LEAK.findall(r.stdout)
         assert not leaks, (path, leaks)
         seen += 1
-    # the app, convert, train, infer, eval, ensemble, ablate, doctor, depth (+ train, eval),
-    # presets (+ list, show, schema), stages (+ list)
-    assert seen == 17
+    # the app, convert, train, infer, eval, ensemble, ablate, doctor, show, depth (+ train,
+    # eval), presets (+ list, show, schema), stages (+ list)
+    assert seen == 18
 
 
 def test_flags_show_no_metavar_and_values_show_one():
@@ -96,7 +96,8 @@ def test_list_options_take_every_repeat():
         ("convert", "--set"), ("convert", "--split"), ("depth", "--set"), ("depth", "--split"),
         ("depth eval", "--set"), ("depth train", "--set"), ("ensemble", "--pred"),
         ("ensemble", "--set"), ("eval", "--categories"), ("eval", "--fail-under"),
-        ("eval", "--set"), ("infer", "--set"), ("presets show", "--set"), ("train", "--set"),
+        ("eval", "--set"), ("infer", "--set"), ("presets show", "--set"), ("show", "--set"),
+        ("train", "--set"),
     ]  # fmt: skip
     r = invoke("presets", "show", "synth-tiny", "--set", "train.epochs=3",
                "--set", "train.batch_size=5", "--json")  # fmt: skip
