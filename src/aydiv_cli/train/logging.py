@@ -2,7 +2,7 @@
 is installed (`pip install aydiv[tensorboard]`), TensorBoard event files under `tensorboard/`.
 
 Line kinds: `step` (window means of every loss term, lr, gradient norm, frames/s), `epoch`,
-`val` (the metric summary, best so far), `event` (start, resume, skip, stop). Only rank 0
+`val` (the metric summary, per-class figures, best so far), `event` (start, resume, skip, stop). Only rank 0
 writes. On resume the JSONL lines after the checkpoint's step are dropped first, so the log
 reads as one uninterrupted run; TensorBoard is told to purge them too (`purge_step`).
 """
@@ -66,7 +66,7 @@ class RunLog:
             elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
                 self.tb.add_scalar(prefix, obj, step)
 
-        for key in ("loss", "stats", "lr", "grad_norm", "frames_per_s", "summary"):
+        for key in ("loss", "stats", "lr", "grad_norm", "frames_per_s", "summary", "per_class"):
             if key in rec:
                 walk(f"{kind}/{key}", rec[key])
 

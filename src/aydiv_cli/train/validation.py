@@ -1,11 +1,13 @@
 """Validation of the training engine: every `train.val.every` epochs and after the last, the
 preset's eval split is predicted (each process its share) and scored with the preset's
-metric; the best value of `train.val.metric` (default: the headline) keeps best.pt.
+metric (the `val` record: its summary and per-class figures, `metrics.per_class`); the best
+value of `train.val.metric` (default: the headline) keeps best.pt.
 """
 
 from __future__ import annotations
 
 from aydiv_cli import evaluate as M
+from aydiv_cli.metrics.per_class import per_class
 from aydiv_cli.predict import predict_cache
 from aydiv_cli.predictions import merge_tables
 
@@ -41,6 +43,7 @@ class Validation:
                 "value": value,
                 "metric": result.metric,
                 "summary": result.summary,
+                "per_class": per_class(result),
                 "improved": improved,
             }
             self.last_val = {k: record[k] for k in ("epoch", "name", "value", "summary")}
