@@ -2,7 +2,7 @@
 is installed (`pip install aydiv[tensorboard]`), TensorBoard event files under `tensorboard/`.
 
 Line kinds: `step` (window means of every loss term, lr, gradient norm, frames/s), `epoch`,
-`val` (the metric summary, per-class figures, best so far), `event` (start, resume, skip, stop). Only rank 0
+`val` (summary, per-class figures, best so far), `event` (start, resume, skip, stop). Only rank 0
 writes. On resume the JSONL lines after the checkpoint's step are dropped first, so the log
 reads as one uninterrupted run; TensorBoard is told to purge them too (`purge_step`).
 """
