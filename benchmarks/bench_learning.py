@@ -197,6 +197,7 @@ def plot(points: list[dict], png: Path) -> Path:
                 xs, mean, lo, hi = curves(points, variant, x, y)
                 (line,) = ax.plot(xs, mean, marker="o", label=variant)
                 ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+            ax.set_ylim(0.0, max(ax.get_ylim()[1], 0.05))  # figures in [0, 1]
             ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
