@@ -14,7 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 LAYERS: list[tuple[str, list[str]]] = [
-    ("base", ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli.content_hash", "aydiv_cli"]),
+    ("base", ["aydiv_cli.procs", "aydiv_cli.stale_temps"]),
+    (
+        "errors and atomic files",
+        ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli.content_hash", "aydiv_cli"],
+    ),
     (
         "primitives",
         [

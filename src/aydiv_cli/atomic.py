@@ -2,7 +2,9 @@
 
 Every file aydiv writes for another step to read (cache shards, manifests, checkpoints,
 predictions, metrics) goes through here, so an interrupted or failed write never leaves a
-half-written file under the final name.
+half-written file under the final name. The temporary name carries the writer's pid
+(`stale_temps`), and the first write into a directory removes the temporary files that
+killed runs left there; a worker whose parent is gone renames nothing (`procs`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,9 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from aydiv_cli.procs import exit_if_orphaned
+from aydiv_cli.stale_temps import SUFFIX, clean_once, prefix
 
 
 def _file_mode() -> int:
@@ -30,12 +35,14 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path in the target's directory; rename it onto `path` on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    clean_once(path.parent)
+    fd, name = tempfile.mkstemp(prefix=prefix(path.name), suffix=SUFFIX, dir=path.parent)
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
         os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; outputs get the usual 0666 & ~umask
+        exit_if_orphaned(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

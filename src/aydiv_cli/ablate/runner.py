@@ -20,9 +20,10 @@ final weights (`last.pt`), not the `best.pt` of training-time validation: that c
 made on the very split being scored, and every row gets the same schedule anyway.
 
 Ctrl-C (or SIGTERM) stops the current training at the next step with a resumable
-checkpoint and ends the ablation (exit 130). A run that fails (e.g. diverges) is reported,
-the others still run, and the ablation then exits non-zero. A learned depth network a row
-needs is trained (or resumed) with `depth.train.train_depth` just before its first run.
+checkpoint and ends the ablation (exit 130, SIGTERM 143). A run that fails (e.g. diverges)
+is reported, the others still run, and the ablation then exits non-zero. A learned depth
+network a row needs is trained (or resumed) with `depth.train.train_depth` just before its
+first run.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from typing import Any
 from rich.live import Live
 from rich.table import Table
 
+from aydiv_cli import procs
 from aydiv_cli.ablate import report
 from aydiv_cli.ablate.plan import RECORD, DepthJob, Plan, RunSpec
 from aydiv_cli.atomic import write_json
@@ -435,7 +437,8 @@ class Ablation:
                 proc.wait(timeout=300)
             raise Interrupted(f"{spec.label}: interrupted") from None
         reader.join(timeout=5)
-        if rc == 130:
+        if rc in (130, 143):  # the child stopped on SIGINT / SIGTERM with a resumable state
+            procs.note(rc - 128)
             return {"stopped": "interrupted"}
         if rc != 0:
             last = next(

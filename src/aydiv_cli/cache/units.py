@@ -6,17 +6,24 @@ worker builds its own state once (`init(*init_args)`, e.g. a source stage) and t
 managed queue to the parent's bar, and each finished unit's result goes to `record` in the
 parent (which updates the manifest under its lock). An error in any unit cancels the
 units not yet started and propagates.
+
+Workers are stoppable `procs` workers: they die with the parent (kill -9 included), leave
+Ctrl-C to it, stop cleanly on SIGTERM, and are started with those signals held back. When
+the parent stops (Ctrl-C, SIGTERM, an error) it stops the running units too
+(`procs.stop_workers`: their temporary files are removed) and records nothing more.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from aydiv_cli import procs, stale_temps
 from aydiv_cli.cache.manifest import Manifest, locked_manifest
 
 _state: dict[str, Any] = {}
@@ -75,13 +82,16 @@ class SplitFill:
             return manifest
 
 
-def _init(init: Callable, init_args: tuple, queue) -> None:
+def _init(init: Callable, init_args: tuple, queue, parent_pid: int) -> None:
+    procs.worker_process(parent_pid, stoppable=True)
+    stale_temps.disable()
     _state["state"] = init(*init_args)
     _state["queue"] = queue
 
 
 def _run(job: Callable, unit: Any):
-    return job(_state["state"], unit, _state["queue"].put)
+    with procs.job():
+        return job(_state["state"], unit, _state["queue"].put)
 
 
 def run_units(
@@ -100,25 +110,26 @@ def run_units(
             record(job(state, unit, bar.advance))
         return
     ctx = mp.get_context("spawn")
-    with ctx.Manager() as manager:
-        queue = manager.Queue()
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(units)),
-            mp_context=ctx,
-            initializer=_init,
-            initargs=(init, init_args, queue),
-        ) as pool:
-            pending = {pool.submit(_run, job, u) for u in units}
-            try:
-                while pending:
-                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    while not queue.empty():
-                        bar.advance(queue.get())
-                    for fut in finished:
-                        record(fut.result())
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
-            while not queue.empty():
-                bar.advance(queue.get())
+    queue = ctx.Queue()
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(units)),
+        mp_context=ctx,
+        initializer=_init,
+        initargs=(init, init_args, queue, os.getpid()),
+    ) as pool:
+        try:
+            with procs.stop_signals_blocked():  # the workers spawn here
+                pending = {pool.submit(_run, job, u) for u in units}
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    bar.advance(queue.get())
+                for fut in finished:
+                    record(fut.result())
+        except BaseException:
+            # stopping the workers breaks the pool, which fails the units not started (no
+            # cancel(): Python 3.11's broken-pool path raises on a cancelled future)
+            procs.stop_workers(list((getattr(pool, "_processes", None) or {}).values()))
+            raise
+        while not queue.empty():
+            bar.advance(queue.get())

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from aydiv_cli import procs
 from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
     CacheDirOpt,
@@ -92,8 +93,8 @@ def ablate(
 
     Every row is checked (overrides, stage combination) before anything trains. Rerunning
     the same command skips finished rows and resumes an interrupted one from its last
-    checkpoint; Ctrl-C saves a resumable checkpoint and exits 130. Global --set overrides
-    apply to every row before the row's own (e.g. a shorter schedule).
+    checkpoint; Ctrl-C (SIGTERM) saves a resumable checkpoint and exits 130 (143). Global
+    --set overrides apply to every row before the row's own (e.g. a shorter schedule).
     """
     from aydiv_cli.ablate import AblateOptions, Ablation, Interrupted, build_plan, load_matrix
     from aydiv_cli.train import quiet_library_warnings
@@ -128,9 +129,9 @@ def ablate(
     except Interrupted:
         out.info(
             f"interrupted: the current run saved a resumable state; {plan.out}/ablation.md "
-            "shows what is done. Rerun the same command to continue."
+            f"shows what is done. To continue, run: {procs.rerun_command()}"
         )
-        raise typer.Exit(130) from None
+        raise typer.Exit(procs.exit_code()) from None
     if json_mode:
         out.result(doc)
     else:

@@ -11,6 +11,7 @@ import typer
 from rich.markup import escape
 from typer.exceptions import TyperException
 
+from aydiv_cli import procs
 from aydiv_cli.console import stderr
 from aydiv_cli.errors import AydivError
 
@@ -92,7 +93,8 @@ def command(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            with procs.stop_signals():  # SIGTERM unwinds like Ctrl-C
+                return fn(*args, **kwargs)
         except AydivError as err:
             report_error(err)
             raise typer.Exit(err.exit_code) from None
@@ -100,9 +102,13 @@ def command(fn):
             where = f"{err.filename}: " if err.filename else ""
             report_error(AydivError(f"{where}{err.strerror or err}"))
             raise typer.Exit(1) from None
-        except KeyboardInterrupt:
-            stderr.print("aydiv: interrupted")
-            raise typer.Exit(130) from None
+        except KeyboardInterrupt as err:  # SIGINT or SIGTERM (procs.Terminated)
+            name = "SIGTERM" if isinstance(err, procs.Terminated) else "SIGINT"
+            stderr.print(
+                f"aydiv: interrupted ({name}); to continue, run: {procs.rerun_command()}",
+                highlight=False, markup=False, soft_wrap=True,
+            )  # fmt: skip
+            raise typer.Exit(procs.exit_code(err)) from None
         except Exception as err:
             if isinstance(err, typer.Exit | typer.Abort | TyperException):
                 raise  # typer's own usage errors and exits

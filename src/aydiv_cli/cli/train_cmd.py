@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from aydiv_cli import procs
 from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
     CacheDirOpt,
@@ -136,7 +137,8 @@ def train(
 ) -> None:
     """Train a detector: checkpoints, metrics.jsonl and validation in the run directory.
 
-    Ctrl-C finishes the current step, writes checkpoints/last.pt and exits (130); the same
+    Ctrl-C (SIGTERM) finishes the current step, writes checkpoints/last.pt and exits 130
+    (143); the same
     command with --resume continues exactly where it stopped. Under torchrun every process
     takes its share of each global batch (train.batch_size); rank 0 logs and saves.
     """
@@ -179,7 +181,7 @@ def train(
     summary = run_training(loaded, opts, out)
     if summary.rank != 0:
         if summary.stopped == "interrupted":
-            raise typer.Exit(130)
+            raise typer.Exit(procs.exit_code())
         return
     doc = summary.as_dict()
     if json_mode:
@@ -191,7 +193,7 @@ def train(
             f"interrupted at step {summary.global_step}: wrote {summary.last_checkpoint}; "
             f"continue with: aydiv train --out {summary.run} --resume"
         )
-        raise typer.Exit(130)
+        raise typer.Exit(procs.exit_code())
     if summary.stopped in ("max_steps", "budget"):
         out.info(
             f"stopped ({summary.stopped.replace('_', ' ')}) at step {summary.global_step} of "

@@ -14,12 +14,13 @@ simply starts the sampler at the step it stopped at.
 
 from __future__ import annotations
 
-import signal
+import os
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
+from aydiv_cli import procs
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.data.augment import Augmenter, in_bev_range
 from aydiv_cli.model.batch import Sample, SampleBuilder, collate
@@ -126,7 +127,8 @@ def collate_infer(items):
 
 
 def worker_init(_worker_id: int) -> None:
-    """DataLoader workers: one thread each, and Ctrl-C is the main process's business (it
-    writes a checkpoint and stops the workers itself)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """DataLoader workers: one thread each; Ctrl-C and SIGTERM are the main process's
+    business (it writes a checkpoint and stops the workers itself), and a worker dies with
+    its parent (`procs.worker_process`)."""
+    procs.worker_process(os.getppid())
     torch.set_num_threads(1)

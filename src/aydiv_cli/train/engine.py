@@ -40,6 +40,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from aydiv_cli import evaluate as M
+from aydiv_cli import procs
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
@@ -136,6 +137,7 @@ class StopSignal:
         if self.requested is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = "interrupted"
+        procs.note(signum)  # the exit code: 130 SIGINT, 143 SIGTERM
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():

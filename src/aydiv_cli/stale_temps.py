@@ -1,0 +1,108 @@
+"""The atomic writer's temporary names, and cleaning those that killed runs left behind.
+
+`atomic.atomic_path` writes `DIR/.NAME.PID.XXXXXXXX.tmp` (PID the writer's, XXXXXXXX
+mkstemp's eight random characters) and renames it onto `DIR/NAME`; a run killed by SIGKILL,
+the OOM killer or a power cut leaves it behind. The first time a process writes into a
+directory, `clean_once` removes there every file that (1) matches that pattern (or the
+older one without PID, `.NAME.XXXXXXXX.tmp`), (2) was last modified before this process
+started, and (3) whose PID, when it has one, is no running process of this machine. Nothing
+else is touched: not other names, not directories, not a file another process on this
+machine may still be writing. Worker processes do not clean (`disable()`): their parent
+cleans the directories it writes to.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import stat
+import threading
+import time
+from pathlib import Path
+
+SUFFIX = ".tmp"
+TEMP_NAME = re.compile(r"^\.(?P<target>.+?)\.(?:(?P<pid>\d+)\.)?[a-z0-9_]{8}\.tmp$")
+
+_cleaned: set[str] = set()
+_lock = threading.Lock()
+_enabled = True
+
+
+def prefix(target: str) -> str:
+    """mkstemp's prefix for a temporary file of `target` written by this process."""
+    return f".{target}.{os.getpid()}."
+
+
+def _process_start() -> float:
+    """When this process started (wall clock): /proc on Linux, else the time of this import."""
+    try:
+        stat = Path("/proc/self/stat").read_text()
+        ticks = int(stat.rsplit(")", 1)[1].split()[19])  # field 22, starttime
+        with open("/proc/stat") as fh:
+            boot = next(int(line.split()[1]) for line in fh if line.startswith("btime "))
+        return boot + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return time.time()
+
+
+STARTED = min(_process_start(), time.time())
+
+
+def disable() -> None:
+    """This process is a worker: leave cleaning to its parent."""
+    global _enabled
+    _enabled = False
+
+
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # exists (another user's), or not a pid we can judge: keep the file
+    return True
+
+
+def is_stale(path: Path, started: float = STARTED) -> bool:
+    """`path` is a temporary file of ours left by a run that is gone (see module docstring)."""
+    m = TEMP_NAME.match(path.name)
+    if m is None:
+        return False
+    try:
+        st = path.lstat()
+    except OSError:
+        return False
+    if not stat.S_ISREG(st.st_mode) or st.st_mtime >= started:
+        return False
+    return not (m["pid"] is not None and _running(int(m["pid"])))
+
+
+def clean_stale(directory: str | os.PathLike, started: float = STARTED) -> list[Path]:
+    """Remove the stale temporary files in `directory` (not below it); return them."""
+    removed = []
+    try:
+        candidates = [p for p in Path(directory).iterdir() if p.name.endswith(SUFFIX)]
+    except OSError:
+        return removed
+    for p in candidates:
+        if is_stale(p, started):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
+def clean_once(directory: str | os.PathLike) -> None:
+    """`clean_stale(directory)` the first time this process writes there."""
+    if not _enabled:
+        return
+    key = os.path.abspath(directory)
+    with _lock:
+        if key in _cleaned:
+            return
+        _cleaned.add(key)
+    clean_stale(key)
