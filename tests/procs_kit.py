@@ -21,7 +21,8 @@ from aydiv_cli.contracts.source import SourceStage, WorkUnit
 
 
 class SlowSource(SourceStage):
-    """Deterministic frames, `seconds_per_frame` each; touches marker_dir/PID-UNIT."""
+    """Deterministic frames taking $SLOW_SECONDS each; touches $SLOW_MARKERS/PID-UNIT when a
+    unit starts (environment, not config: the cache's identity stays the same)."""
 
     name = "slow"
     needs_source_dir = False
@@ -29,8 +30,6 @@ class SlowSource(SourceStage):
     class Config(StageConfig):
         units: int = 4
         frames_per_unit: int = 5
-        seconds_per_frame: float = 0.3
-        marker_dir: str = ""
 
     def splits(self):
         return ["train"]
@@ -43,11 +42,11 @@ class SlowSource(SourceStage):
                 for i in range(self.config.units)]
 
     def frames(self, split, unit, limit=None):
-        if self.config.marker_dir:
-            (Path(self.config.marker_dir) / f"{os.getpid()}-{unit}").touch()
+        if os.environ.get("SLOW_MARKERS"):
+            (Path(os.environ["SLOW_MARKERS"]) / f"{os.getpid()}-{unit}").touch()
         n = self.config.frames_per_unit if limit is None else limit
         for k in range(n):
-            time.sleep(self.config.seconds_per_frame)
+            time.sleep(float(os.environ.get("SLOW_SECONDS", "0")))
             rng = np.random.default_rng([int(unit[1:]), k])
             pts = rng.uniform(-20, 20, (200, 4)).astype(np.float32)
             params = np.array([[1.0, 2.0, 0.0, 4.0, 2.0, 1.5, 0.1]])
@@ -85,30 +84,23 @@ def slow_plugin(root: Path) -> Path:
     return d
 
 
-def _env(plugin: Path | None) -> dict[str, str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+def _env(plugin: Path | None, extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", **(extra or {})}
     if plugin is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(plugin), os.environ.get("PYTHONPATH", "")])
     return env
 
 
-def start(args, stderr_path: Path, plugin: Path | None = None) -> subprocess.Popen:
-    """`python -m aydiv_cli ARGS` in a new process group (as a shell job), stderr to a file."""
+def start(args, stderr_path: Path, plugin: Path | None = None, env=None) -> subprocess.Popen:
+    """`python -m aydiv_cli ARGS` in a new process group (as a shell job), stderr to a file;
+    `env`: extra environment."""
     return subprocess.Popen(
         [sys.executable, "-m", "aydiv_cli", *map(str, args)],
         stdout=subprocess.DEVNULL,
         stderr=open(stderr_path, "w"),  # noqa: SIM115 - the child owns it
         start_new_session=True,
-        env=_env(plugin),
+        env=_env(plugin, env),
     )
-
-
-def run(args, plugin: Path | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
-    """`python -m aydiv_cli ARGS` to completion, output captured."""
-    return subprocess.run(
-        [sys.executable, "-m", "aydiv_cli", *map(str, args)],
-        capture_output=True, text=True, env=_env(plugin), timeout=timeout,
-    )  # fmt: skip
 
 
 def _stat(pid: int) -> list[str] | None:

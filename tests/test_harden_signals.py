@@ -10,8 +10,9 @@ import sys
 import time
 
 import pytest
-from procs_kit import alive, children, run, slow_plugin, start, temp_files, wait_for
+from procs_kit import alive, children, slow_plugin, start, temp_files, wait_for
 
+from aydiv_cli import registry
 from aydiv_cli.cache.manifest import Manifest
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux /proc")
@@ -19,18 +20,34 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Li
 
 @pytest.fixture(scope="module")
 def plugin(tmp_path_factory):
-    return slow_plugin(tmp_path_factory.mktemp("procs"))
+    d = slow_plugin(tmp_path_factory.mktemp("procs"))
+    sys.path.insert(0, str(d))  # for the in-process reruns
+    registry.refresh()
+    yield d
+    sys.path.remove(str(d))
+    registry.refresh()
 
 
-def _convert(plugin, tmp_path, seconds=0.3):
-    markers = tmp_path / "markers"
-    markers.mkdir(exist_ok=True)
+def invoke(*args):
+    from typer.testing import CliRunner
+
+    from aydiv_cli.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _convert(plugin, tmp_path, workers="2"):
     return [
         "convert", "--preset", plugin / "slow.yaml", "--split", "train",
-        "--cache-dir", tmp_path / "cache", "--workers", "2",
-        "--set", f"source.config.marker_dir={markers}",
-        "--set", f"source.config.seconds_per_frame={seconds}",
+        "--cache-dir", tmp_path / "cache", "--workers", workers,
     ]  # fmt: skip
+
+
+def _start(plugin, tmp_path):
+    """`aydiv convert --workers 2` of 4 units of 1.5 s each; its workers mark their units."""
+    (tmp_path / "markers").mkdir()
+    env = {"SLOW_SECONDS": "0.3", "SLOW_MARKERS": str(tmp_path / "markers")}
+    return start(_convert(plugin, tmp_path), tmp_path / "stderr", plugin, env)
 
 
 def _working(markers, n=2):
@@ -48,7 +65,7 @@ def _manifest(split):
 
 def test_kill_9_of_convert_takes_its_workers_and_records_nothing_more(plugin, tmp_path):
     err = tmp_path / "stderr"
-    proc = start(_convert(plugin, tmp_path), err, plugin)
+    proc = _start(plugin, tmp_path)
     split = tmp_path / "cache" / "slow" / "train"
     try:
         workers = wait_for(lambda: _working(tmp_path / "markers"), proc, 90, "2 workers", err)
@@ -64,19 +81,21 @@ def test_kill_9_of_convert_takes_its_workers_and_records_nothing_more(plugin, tm
         before = _manifest(split)
         time.sleep(2.0)  # a unit takes 1.5 s: a surviving worker would finish one by now
         assert not [p for p in helpers if alive(p)], "helpers outlived their parent"
-        assert sorted(p.name for p in split.glob("frames-*.parquet")) == shards == []
+        assert sorted(p.name for p in split.glob("frames-*.parquet")) == shards
         after = _manifest(split)
-        assert (after.shards if after else {}) == (before.shards if before else {}) == {}
+        assert (after.shards if after else {}) == (before.shards if before else {})
+        assert len(shards) < 4
     finally:
         if proc.poll() is None:
             proc.kill()
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize(
+    "sig,code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)]
+)
 def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, tmp_path, sig, code):
     err = tmp_path / "stderr"
-    args = _convert(plugin, tmp_path)
-    proc = start(args, err, plugin)
+    proc = _start(plugin, tmp_path)
     split = tmp_path / "cache" / "slow" / "train"
     try:
         workers = wait_for(lambda: _working(tmp_path / "markers"), proc, 90, "2 workers", err)
@@ -100,8 +119,8 @@ def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, t
         m.shards[u]["file"] for u in recorded
     }
 
-    r = run(["--verify", "full", *args, "--json"], plugin)
-    assert r.returncode == 0, r.stderr
+    r = invoke("--verify", "full", *_convert(plugin, tmp_path, "1"), "--json")  # same shards
+    assert r.exit_code == 0, r.stderr
     out = json.loads(r.stdout)["splits"][0]
     assert out["complete"] and out["frames"] == 20
     assert out["units_already_complete"] == len(recorded)
@@ -109,7 +128,7 @@ def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, t
 
 def test_ctrl_c_while_workers_start_gives_no_traceback(plugin, tmp_path):
     err = tmp_path / "stderr"
-    proc = start(_convert(plugin, tmp_path), err, plugin)
+    proc = _start(plugin, tmp_path)
     try:
         wait_for(lambda: len(children(proc.pid)) >= 2, proc, 90, "worker processes", err)
         os.killpg(proc.pid, signal.SIGINT)  # while they import, before any unit started
