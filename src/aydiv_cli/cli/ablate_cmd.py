@@ -129,7 +129,7 @@ def ablate(
     except Interrupted:
         out.info(
             f"interrupted: the current run saved a resumable state; {plan.out}/ablation.md "
-            f"shows what is done. To continue, run: {procs.rerun_command()}"
+            f"shows what is done. Rerun the same command to continue: {procs.rerun_command()}"
         )
         raise typer.Exit(procs.exit_code()) from None
     if json_mode:
