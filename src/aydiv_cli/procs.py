@@ -67,9 +67,37 @@ def note(signum: int) -> None:
 
 
 def exit_code(err: BaseException | None = None) -> int:
-    """128 + the stopping signal: `err`'s (a `Terminated`), else the last one noted, else SIGINT."""
-    signum = getattr(err, "signum", None) or _received or signal.SIGINT
-    return 128 + int(signum)
+    """128 + the stopping signal: `err`'s (SIGTERM for `Terminated`, SIGINT for another
+    KeyboardInterrupt), else the last one noted, else SIGINT."""
+    if err is not None:
+        return 128 + int(getattr(err, "signum", signal.SIGINT))
+    return 128 + int(_received or signal.SIGINT)
+
+
+class StopRequest:
+    """SIGINT / SIGTERM -> `requested` (the signal), for a loop to honour at its next step
+    boundary (checkpoint, then stop); a second SIGINT raises KeyboardInterrupt at once."""
+
+    def __init__(self):
+        self.requested: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.requested is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = signum
+        note(signum)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
 
 
 def rerun_command() -> str:

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from aydiv_cli import procs
 from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
     CacheDirOpt,
@@ -209,7 +210,15 @@ def train(
     summary = train_depth(loaded, frames, run_dir, out, device, resume, stop_at)
     if json_mode:
         out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
-        return
+    else:
+        _train_table(summary, loaded, preset, run_dir, out_dir, out)
+    if summary["interrupted"]:  # Ctrl-C / SIGTERM: checkpointed at the step boundary
+        again = procs.rerun_command() + ("" if resume else " --resume")
+        out.info(f"interrupted at step {summary['step']}; to continue, run: {again}")
+        raise typer.Exit(procs.exit_code())
+
+
+def _train_table(summary, loaded, preset, run_dir, out_dir, out) -> None:
     table = Table(title=f"aydiv depth train: {loaded.preset.name}")
     for col in ("steps", "images", "supervision", "device", "last loss", "steps/s", "seconds"):
         table.add_column(col, justify="right")
@@ -224,6 +233,8 @@ def train(
     )
     out.show(table)
     out.info(f"checkpoint: {summary['checkpoint']}")
+    if summary["interrupted"]:
+        return
     if not summary["complete"]:
         out.info(f"to continue: aydiv depth train --preset {preset} --out {run_dir} --resume")
     else:

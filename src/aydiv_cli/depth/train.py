@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from aydiv_cli import procs
 from aydiv_cli.atomic import write_text
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -246,7 +247,8 @@ def train_depth(
     window: list[float] = []
     last_loss = float("nan")
     rmse_window: list[float] = []
-    with out.progress("depth train", stop - start, unit="steps") as bar:
+    halt = procs.StopRequest()  # Ctrl-C / SIGTERM: checkpoint at the step boundary, stop
+    with halt, out.progress("depth train", stop - start, unit="steps") as bar:
         for step in range(start, stop):
             lr = lr_at(cfg, step)
             for group in opt.param_groups:
@@ -272,8 +274,11 @@ def train_depth(
             if done % cfg.log_every == 0 or done == stop:
                 _log(run.log_file, done, window, rmse_window, lr, time.perf_counter() - t0)
                 window, rmse_window = [], []
-            if done % cfg.checkpoint_every == 0 or done == stop:
+            if done % cfg.checkpoint_every == 0 or done == stop or halt.requested:
                 save_checkpoint(ckpt_path, checkpoint_state(net, opt, done, cfg, loaded))
+            if halt.requested:
+                stop = done
+                break
     seconds = time.perf_counter() - t0
     return {
         "out": str(run.path),
@@ -282,6 +287,7 @@ def train_depth(
         "step": stop,
         "steps": cfg.steps,
         "complete": stop >= cfg.steps,
+        "interrupted": halt.requested is not None,
         "images": len(data),
         "supervision": "dense" if data.dense else "holdout",
         "device": str(dev),
