@@ -26,8 +26,6 @@ value of `train.val.metric` (default: the metric's headline, higher is better).
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -119,30 +117,7 @@ class TrainSummary:
         return d
 
 
-class StopSignal:
-    """SIGINT / SIGTERM -> a stop request honoured at the next step boundary; a second
-    SIGINT raises KeyboardInterrupt at once."""
-
-    def __init__(self):
-        self.requested: str | None = None
-        self._old = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.requested = "interrupted"
-        procs.note(signum)  # the exit code: 130 SIGINT, 143 SIGTERM
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
+StopSignal = procs.StopRequest  # SIGINT / SIGTERM -> a stop at the next step boundary
 
 
 def step_seed(seed: int, rank: int, global_step: int) -> int:
