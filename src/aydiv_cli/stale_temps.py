@@ -83,7 +83,7 @@ def is_stale(path: Path, started: float = STARTED) -> bool:
 
 def clean_stale(directory: str | os.PathLike, started: float = STARTED) -> list[Path]:
     """Remove the stale temporary files in `directory` (not below it); return them."""
-    removed = []
+    removed: list[Path] = []
     try:
         candidates = [p for p in Path(directory).iterdir() if p.name.endswith(SUFFIX)]
     except OSError:
