@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from aydiv_cli.stale_temps import STARTED, TEMP_NAME, clean_stale, prefix
+from aydiv_cli.stale_temps import HOST, STARTED, TEMP_NAME, clean_stale, prefix
 
 
 def _dead_pid() -> int:
@@ -26,7 +26,7 @@ def _touch(path, mtime):
 def test_the_atomic_writers_names_match_the_pattern():
     name = prefix("frames-u00.parquet") + "k3j_x9q2.tmp"
     m = TEMP_NAME.match(name)
-    assert (m["target"], int(m["pid"])) == ("frames-u00.parquet", os.getpid())
+    assert (m["target"], int(m["pid"]), m["host"]) == ("frames-u00.parquet", os.getpid(), HOST)
     assert TEMP_NAME.match(".manifest.json.12345678.tmp")["pid"] is None  # older, no pid
     assert TEMP_NAME.match(".notes.tmp") is None and TEMP_NAME.match("a.b.abcdefgh.tmp") is None
 
@@ -40,13 +40,15 @@ def test_convert_cleans_stale_temps_where_it_writes_and_nothing_else(plugin_dir,
     other = tmp_path / "cache" / "counting" / "val"  # not written by this run
     split.mkdir(parents=True)
     other.mkdir()
-    dead, old, new = _dead_pid(), STARTED - 86400, time.time() + 3600
+    pid, old, new = _dead_pid(), STARTED - 86400, time.time() + 3600
+    dead, elsewhere = f"{pid}-{HOST}", f"{pid}-{'0' if HOST[0] != '0' else '1'}{HOST[1:]}"
     stale = [
         _touch(split / f".frames-u00.parquet.{dead}.abcdefgh.tmp", old),
         _touch(split / ".manifest.json.k3j_x9q2.tmp", old),  # no pid: written by an older aydiv
     ]
     kept = [
-        _touch(split / f".manifest.json.{os.getpid()}.zzzzzzzz.tmp", old),  # a live writer
+        _touch(split / f".manifest.json.{os.getpid()}-{HOST}.zzzzzzzz.tmp", old),  # live writer
+        _touch(split / f".manifest.json.{elsewhere}.abcdefgh.tmp", old),  # another machine's
         _touch(split / f".frames-u01.parquet.{dead}.freshnew.tmp", new),  # newer than the run
         _touch(split / ".notes.tmp", old),  # not our pattern
         _touch(split / f"frames-u02.parquet.{dead}.abcdefgh.tmp", old),
@@ -72,7 +74,6 @@ def test_convert_cleans_stale_temps_where_it_writes_and_nothing_else(plugin_dir,
 
 
 def test_clean_stale_judges_by_the_start_of_the_cleaning_process(tmp_path):
-    dead = _dead_pid()
-    f = _touch(tmp_path / f".run.json.{dead}.abcdefgh.tmp", time.time() - 10)
+    f = _touch(tmp_path / f".run.json.{_dead_pid()}-{HOST}.abcdefgh.tmp", time.time() - 10)
     assert clean_stale(tmp_path, started=time.time() - 60) == []  # written after that start
     assert clean_stale(tmp_path, started=time.time()) == [f] and not f.exists()

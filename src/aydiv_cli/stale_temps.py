@@ -1,28 +1,35 @@
 """The atomic writer's temporary names, and cleaning those that killed runs left behind.
 
-`atomic.atomic_path` writes `DIR/.NAME.PID.XXXXXXXX.tmp` (PID the writer's, XXXXXXXX
-mkstemp's eight random characters) and renames it onto `DIR/NAME`; a run killed by SIGKILL,
-the OOM killer or a power cut leaves it behind. The first time a process writes into a
-directory, `clean_once` removes there every file that (1) matches that pattern (or the
-older one without PID, `.NAME.XXXXXXXX.tmp`), (2) was last modified before this process
-started, and (3) whose PID, when it has one, is no running process of this machine. Nothing
-else is touched: not other names, not directories, not a file another process on this
-machine may still be writing. Worker processes do not clean (`disable()`): their parent
-cleans the directories it writes to.
+`atomic.atomic_path` writes `DIR/.NAME.PID-HOST.XXXXXXXX.tmp` (PID the writer's, HOST six
+hex digits of its machine's name, XXXXXXXX mkstemp's eight random characters) and renames
+it onto `DIR/NAME`; a run killed by SIGKILL, the OOM killer or a power cut leaves it
+behind. The first time a process writes into a directory, `clean_once` removes there every
+file that (1) matches that pattern (or the older one without PID-HOST,
+`.NAME.XXXXXXXX.tmp`), (2) was last modified before this process started, (3) was written
+on this machine (another machine sharing the file system cleans its own: its clock and its
+processes are not ours to judge) and (4) whose PID is no running process. Nothing else is
+touched: not other names, not directories or links, not a file another process may still
+be writing. Worker processes do not clean (`disable()`): their parent cleans the
+directories it writes to.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
+import socket
 import stat
 import threading
 import time
 from pathlib import Path
 
 SUFFIX = ".tmp"
-TEMP_NAME = re.compile(r"^\.(?P<target>.+?)\.(?:(?P<pid>\d+)\.)?[a-z0-9_]{8}\.tmp$")
+TEMP_NAME = re.compile(
+    r"^\.(?P<target>.+?)\.(?:(?P<pid>\d+)-(?P<host>[0-9a-f]{6})\.)?[a-z0-9_]{8}\.tmp$"
+)
+HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:6]
 
 _cleaned: set[str] = set()
 _lock = threading.Lock()
@@ -31,7 +38,7 @@ _enabled = True
 
 def prefix(target: str) -> str:
     """mkstemp's prefix for a temporary file of `target` written by this process."""
-    return f".{target}.{os.getpid()}."
+    return f".{target}.{os.getpid()}-{HOST}."
 
 
 def _process_start() -> float:
@@ -78,7 +85,9 @@ def is_stale(path: Path, started: float = STARTED) -> bool:
         return False
     if not stat.S_ISREG(st.st_mode) or st.st_mtime >= started:
         return False
-    return not (m["pid"] is not None and _running(int(m["pid"])))
+    if m["pid"] is None:  # an older aydiv's name: age is all there is to judge
+        return True
+    return m["host"] == HOST and not _running(int(m["pid"]))
 
 
 def clean_stale(directory: str | os.PathLike, started: float = STARTED) -> list[Path]:
