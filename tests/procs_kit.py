@@ -85,10 +85,10 @@ def slow_plugin(root: Path) -> Path:
 
 
 def _env(plugin: Path | None, extra: dict[str, str] | None = None) -> dict[str, str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", **(extra or {})}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     if plugin is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(plugin), os.environ.get("PYTHONPATH", "")])
-    return env
+    return {**env, **(extra or {})}
 
 
 def start(args, stderr_path: Path, plugin: Path | None = None, env=None) -> subprocess.Popen:

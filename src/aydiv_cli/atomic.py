@@ -12,13 +12,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from aydiv_cli.procs import exit_if_orphaned
-from aydiv_cli.stale_temps import SUFFIX, clean_once, prefix
+from aydiv_cli.stale_temps import clean_once, temp_path
 
 
 def _file_mode() -> int:
@@ -36,12 +35,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     clean_once(path.parent)
-    fd, name = tempfile.mkstemp(prefix=prefix(path.name), suffix=SUFFIX, dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
+    # named before it exists, so that an interrupt (Ctrl-C, SIGTERM) at any point from its
+    # creation on still removes it
+    tmp = temp_path(path.parent, path.name)
     try:
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
         yield tmp
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; outputs get the usual 0666 & ~umask
+        os.chmod(tmp, _FILE_MODE)  # created 0600; outputs get the usual 0666 & ~umask
         exit_if_orphaned(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -46,6 +46,7 @@ _received: int | None = None  # the signal that asked this process to stop
 _parent: int | None = None  # set in worker processes: the pid they work for
 _in_job = False
 _stop_requested = False
+_terminating = False
 
 
 class Terminated(KeyboardInterrupt):
@@ -106,8 +107,11 @@ def rerun_command() -> str:
 
 
 def _raise_terminated(signum, _frame):
+    global _terminating
     note(signum)
-    raise Terminated(signum)
+    if not _terminating:  # once: a second SIGTERM must not break the unwinding's cleanup
+        _terminating = True
+        raise Terminated(signum)
 
 
 @contextlib.contextmanager
@@ -116,6 +120,8 @@ def stop_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    global _terminating
+    _terminating = False
     old = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         yield
@@ -156,6 +162,8 @@ def _watch_parent(parent_pid: int, interval: float) -> None:
 
 def _on_worker_stop(_signum, _frame):
     global _stop_requested
+    if _stop_requested:  # the group's SIGTERM and the parent's: stop once, clean up in peace
+        return
     _stop_requested = True
     if _in_job:
         raise WorkerStop(0)

@@ -1,7 +1,7 @@
 """The atomic writer's temporary names, and cleaning those that killed runs left behind.
 
 `atomic.atomic_path` writes `DIR/.NAME.PID-HOST.XXXXXXXX.tmp` (PID the writer's, HOST six
-hex digits of its machine's name, XXXXXXXX mkstemp's eight random characters) and renames
+hex digits of its machine's name, XXXXXXXX eight random hex digits) and renames
 it onto `DIR/NAME`; a run killed by SIGKILL, the OOM killer or a power cut leaves it
 behind. The first time a process writes into a directory, `clean_once` removes there every
 file that (1) matches that pattern (or the older one without PID-HOST,
@@ -39,6 +39,12 @@ _enabled = True
 def prefix(target: str) -> str:
     """mkstemp's prefix for a temporary file of `target` written by this process."""
     return f".{target}.{os.getpid()}-{HOST}."
+
+
+def temp_path(directory: Path, target: str) -> Path:
+    """A fresh temporary name for `target` in `directory` (pid, host and 32 random bits:
+    only this process could have made it, so the writer may remove it on any failure)."""
+    return directory / f"{prefix(target)}{os.urandom(4).hex()}{SUFFIX}"
 
 
 def _process_start() -> float:
