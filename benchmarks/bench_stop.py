@@ -2,7 +2,8 @@
 (JSON lines).
 
     python benchmarks/bench_stop.py --repeat 3                       # this tree
-    python benchmarks/bench_stop.py --repeat 3 --src /tmp/base/src   # another tree, same plugin
+    python benchmarks/bench_stop.py --repeat 3 --compare /tmp/base/src:/tmp/base/stages \
+        --compare-label "base d6b284f"                               # and another, interleaved
 
 Each repeat starts `aydiv convert` of the tests' slow source (4 units of 5 frames x
 `--seconds-per-frame`, `tests/procs_kit.py`) in its own process group, waits until both
@@ -88,23 +89,27 @@ def main() -> None:
     ap.add_argument("--watch-s", type=float, default=6.0)
     ap.add_argument("--src", help="PYTHONPATH of another aydiv tree to measure instead")
     ap.add_argument("--label", default="this tree")
+    ap.add_argument("--compare", help="PYTHONPATH of a second tree, measured interleaved")
+    ap.add_argument("--compare-label", default="compared tree")
     a = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench-stop-"))
     plugin = slow_plugin(root)
-    runs: dict[str, list[dict]] = {"sigterm": [], "kill9": []}
-    for i in range(a.repeat):
-        runs["sigterm"].append(sigterm_once(root / f"t{i}", plugin, a.seconds_per_frame, a.src))
-        runs["kill9"].append(
-            kill9_once(root / f"k{i}", plugin, a.seconds_per_frame, a.src, a.watch_s)
-        )
-    common = {"tree": a.label, "workers": 2, "unit_s": 5 * a.seconds_per_frame}
-    for what, key, rows in [
-        ("sigterm_to_exit_s", "s", runs["sigterm"]),
-        ("kill9_to_workers_gone_s", "s", runs["kill9"]),
-    ]:
-        values = [round(r[key], 3) for r in rows]
-        extra = {k: [r[k] for r in rows] for k in rows[0] if k != key}
-        doc = {"bench": "stop", "figure": what, **common, "median": statistics.median(values)}
+    trees = [(a.label, a.src)] + ([(a.compare_label, a.compare)] if a.compare else [])
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for i in range(a.repeat):  # A B A B: the trees share the machine's load
+        for t, (label, src) in enumerate(trees):
+            runs.setdefault((label, "sigterm_to_exit_s"), []).append(
+                sigterm_once(root / f"t{i}-{t}", plugin, a.seconds_per_frame, src)
+            )
+        for t, (label, src) in enumerate(trees):
+            runs.setdefault((label, "kill9_to_workers_gone_s"), []).append(
+                kill9_once(root / f"k{i}-{t}", plugin, a.seconds_per_frame, src, a.watch_s)
+            )
+    for (label, what), rows in runs.items():
+        values = [round(r["s"], 3) for r in rows]
+        extra = {k: [r[k] for r in rows] for k in rows[0] if k != "s"}
+        doc = {"bench": "stop", "figure": what, "tree": label, "workers": 2,
+               "unit_s": 5 * a.seconds_per_frame, "median": statistics.median(values)}  # fmt: skip
         print(json.dumps({**doc, "values": values, **extra}))
 
 
