@@ -127,6 +127,14 @@ def alive(pid: int) -> bool:
     return st is not None and st[0] != "Z"
 
 
+def survivors(pids, timeout: float = 5.0) -> list[int]:
+    """The `pids` still alive after up to `timeout` seconds (reaping takes a moment)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and any(map(alive, pids)):
+        time.sleep(0.05)
+    return [p for p in pids if alive(p)]
+
+
 def wait_for(predicate, proc: subprocess.Popen, timeout: float, what: str, stderr: Path):
     """Poll `predicate()` until true; fail early if `proc` ended."""
     deadline = time.time() + timeout

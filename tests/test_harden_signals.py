@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from procs_kit import alive, children, slow_plugin, start, temp_files, wait_for
+from procs_kit import alive, children, slow_plugin, start, survivors, temp_files, wait_for
 
 from aydiv_cli import registry
 from aydiv_cli.cache.manifest import Manifest
@@ -73,10 +73,7 @@ def test_kill_9_of_convert_takes_its_workers_and_records_nothing_more(plugin, tm
         assert workers <= set(helpers)
         os.kill(proc.pid, signal.SIGKILL)  # the parent only, as the OOM killer does
         proc.wait(10)
-        deadline = time.time() + 5
-        while time.time() < deadline and any(alive(p) for p in workers):
-            time.sleep(0.05)
-        assert not [p for p in workers if alive(p)], "workers outlived their parent"
+        assert survivors(workers) == [], "workers outlived their parent"
         shards = sorted(p.name for p in split.glob("frames-*.parquet"))
         before = _manifest(split)
         time.sleep(2.0)  # a unit takes 1.5 s: a surviving worker would finish one by now
@@ -110,7 +107,7 @@ def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, t
     name = signal.Signals(sig).name
     flat = " ".join(stderr.split())
     assert f"aydiv: interrupted ({name}); to continue, run: aydiv convert --preset" in flat
-    assert not [p for p in workers if alive(p)]
+    assert survivors(workers) == []
     assert temp_files(tmp_path / "cache") == []  # the stopped units removed theirs
     m = _manifest(split)
     recorded = set(m.shards) if m else set()

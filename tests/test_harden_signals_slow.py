@@ -9,7 +9,7 @@ import signal
 import sys
 
 import pytest
-from procs_kit import alive, children, start, temp_files, wait_for
+from procs_kit import children, start, survivors, temp_files, wait_for
 from trainkit import micro_cache, micro_preset, read_jsonl
 
 from aydiv_cli.checkpoint import load_checkpoint
@@ -74,5 +74,5 @@ def test_sigterm_to_depth_with_workers_stops_cleanly(tmp_path_factory, tmp_path)
     assert rc == 143, stderr[-2000:]
     assert "Traceback" not in stderr
     assert "aydiv: interrupted (SIGTERM); to continue, run: aydiv depth" in " ".join(stderr.split())
-    assert not [p for p in workers if alive(p)]
+    assert survivors(workers) == []  # workers and multiprocessing's resource tracker
     assert temp_files(cache) == []

@@ -8,7 +8,7 @@ import signal
 import sys
 
 import pytest
-from procs_kit import alive, children, start, temp_files, wait_for
+from procs_kit import children, start, survivors, temp_files, wait_for
 from trainkit import micro_cache, micro_preset, one_thread, read_jsonl
 
 from aydiv_cli.checkpoint import load_checkpoint
@@ -43,7 +43,7 @@ def test_sigterm_to_train_with_loader_workers_checkpoints_and_resumes(tmp_path_f
     assert "Traceback" not in stderr, stderr[-2000:]
     flat = " ".join(stderr.replace(f"--out \n{run}", f"--out {run}").split())
     assert f"continue with: aydiv train --out {run} --resume" in flat
-    assert not [p for p in loader_workers if alive(p)]
+    assert survivors(loader_workers) == []
     assert temp_files(run) == []
     ck = load_checkpoint(run / "checkpoints/last.pt")
     k = ck["global_step"]
