@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from aydiv_cli import procs
 from aydiv_cli.cli.common import (
     DEFAULT_CACHE_DIR,
     CacheDirOpt,
@@ -231,6 +232,11 @@ def train(
     )
     out.show(table)
     out.info(f"checkpoint: {summary['checkpoint']}")
+    if summary["interrupted"]:  # Ctrl-C / SIGTERM: checkpointed at the step boundary
+        again = procs.rerun_command() + ("" if resume else " --resume")
+        out.info(f"interrupted at step {summary['step']}; to continue, run: {again}")
+        out.result({"preset": loaded.preset.name, "preset_hash": loaded.hash, **summary})
+        raise typer.Exit(procs.exit_code())
     if not summary["complete"]:
         out.info(f"to continue: aydiv depth train --preset {preset} --out {run_dir} --resume")
     else:

@@ -26,8 +26,6 @@ value of `train.val.metric` (default: the metric's headline, higher is better).
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -40,6 +38,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from aydiv_cli import evaluate as M
+from aydiv_cli import procs
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
@@ -118,29 +117,7 @@ class TrainSummary:
         return d
 
 
-class StopSignal:
-    """SIGINT / SIGTERM -> a stop request honoured at the next step boundary; a second
-    SIGINT raises KeyboardInterrupt at once."""
-
-    def __init__(self):
-        self.requested: str | None = None
-        self._old = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.requested = "interrupted"
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
+StopSignal = procs.StopRequest  # SIGINT / SIGTERM -> a stop at the next step boundary
 
 
 def step_seed(seed: int, rank: int, global_step: int) -> int:
