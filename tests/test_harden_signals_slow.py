@@ -35,7 +35,8 @@ def test_sigterm_to_ablate_saves_the_row_and_names_the_command(tmp_path_factory,
     matrix.write_text("rows:\n  lidar_only: [model.fusion.name=none]\n")
     out = tmp_path / "out"
     args = ["ablate", "--preset", preset, "--matrix", matrix, "--out", out, "--cache-dir", cache,
-            "--loader-workers", "2", "--set", "train.epochs=3", "--set", "train.val.every=0"]  # fmt: skip
+            "--loader-workers", "2", "--set", "train.epochs=3",
+            "--set", "train.val.every=0"]  # fmt: skip
     log = out / "lidar_only" / "seed-0" / "metrics.jsonl"
     err = tmp_path / "stderr"
     proc = start(args, err)

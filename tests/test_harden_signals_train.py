@@ -24,8 +24,8 @@ def test_sigterm_to_train_with_loader_workers_checkpoints_and_resumes(tmp_path_f
     preset, cache = micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
     run = tmp_path / "run"
     overrides = ["--set", "train.epochs=3", "--set", "train.val.every=0"]
-    args = ["train", "--preset", preset, "--cache-dir", cache, "--out", run, "--loader-workers", "2",
-            "--threads", "1", *overrides]  # fmt: skip
+    args = ["train", "--preset", preset, "--cache-dir", cache, "--out", run,
+            "--loader-workers", "2", "--threads", "1", *overrides]  # fmt: skip
     err = tmp_path / "stderr"
     proc = start(args, err)
     log = run / "metrics.jsonl"
