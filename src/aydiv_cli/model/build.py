@@ -88,7 +88,12 @@ def build_model(cfg: ModelConfig, classes: list[str]) -> Detector:
     backbone3d = SparseBackbone3D(
         len(vx.point_features), grid_zyx, cfg.backbone3d, extra, cfg.bn_momentum
     )
-    bev = BEVBackbone(backbone3d.out_channels, backbone3d.bev_stride, cfg.bev, cfg.bn_momentum)
+    if "intensity_max" in cfg.bev.raster and "intensity" not in vx.point_features:
+        raise UsageError(
+            "model.bev.raster: intensity_max needs intensity in model.voxel.point_features"
+        )
+    bev_in = backbone3d.out_channels + len(cfg.bev.raster)
+    bev = BEVBackbone(bev_in, backbone3d.bev_stride, cfg.bev, cfg.bn_momentum)
     cell = (vx.voxel_size[0] * bev.stride, vx.voxel_size[1] * bev.stride)
     anchors = AnchorGenerator([cfg.rpn.anchors[c] for c in classes], vx.point_range, cell)
     rpn = RPNHead(bev.out_channels, len(classes), anchors, cfg.rpn)

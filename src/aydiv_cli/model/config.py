@@ -9,7 +9,7 @@ own `Config`. Levels of the sparse 3D CNN are numbered 1..4 (strides 1, 2, 4, 8)
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -89,6 +89,11 @@ class BEVConfig(_Section):
     num_filters: list[int] = Field(default_factory=lambda: [64, 128])
     upsample_strides: list[float] = Field(default_factory=lambda: [1, 2])
     num_upsample_filters: list[int] = Field(default_factory=lambda: [128, 128])
+    raster: list[Literal["intensity_max", "density", "height_max"]] = Field(
+        default_factory=list,
+        description="hand-made BEV maps of the raw points concatenated to the 2D backbone's "
+        "input (model.bev_raster; MV3D): intensity_max, density, height_max",
+    )
 
     @model_validator(mode="after")
     def _lengths(self):

@@ -34,6 +34,7 @@ from aydiv_cli.contracts.image_backbone import ImageBackbone
 from aydiv_cli.model.backbone3d import SparseBackbone3D
 from aydiv_cli.model.batch import Batch
 from aydiv_cli.model.bev import BEVBackbone
+from aydiv_cli.model.bev_raster import bev_raster
 from aydiv_cli.model.config import ModelConfig
 from aydiv_cli.model.image.common import encode_cameras
 from aydiv_cli.model.roi_head import RoIHead
@@ -177,7 +178,16 @@ class Detector(nn.Module):
                     sffa_level = lf.with_features(fs)
                     if self.cfg.fusion_to_bev:
                         x = x.replace_feature(torch.cat([x.features, fs], 1))
-        bev = self.bev(bb.to_bev(x))
+        bev_in = bb.to_bev(x)
+        raster = self.cfg.bev.raster
+        if raster:
+            cell = (vx.voxel_size[0] * bb.bev_stride, vx.voxel_size[1] * bb.bev_stride)
+            maps = bev_raster(
+                pts, list(raster), list(vx.point_features), vx.point_range, cell,
+                (b, bev_in.shape[2], bev_in.shape[3]),
+            )  # fmt: skip
+            bev_in = torch.cat([bev_in, maps.to(bev_in.dtype)], 1)
+        bev = self.bev(bev_in)
         return {"levels": levels, "sffa": sffa_level, "image": image_features, "bev": bev}
 
     def forward(self, batch: Batch):
