@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from aydiv_cli.model import box_coder, roi_direction
@@ -53,8 +54,11 @@ def _gt_boxes(yaws: torch.Tensor, x0: float = 6.0) -> torch.Tensor:
     )  # fmt: skip
 
 
-def test_rpn_oracle_targets_decode_to_the_gt_yaw():
-    det = build_detector(loader.load("synth-tiny", LIDAR_ONLY))
+@pytest.mark.parametrize(
+    "frame", [[], ["model.rpn.direction_frame=view", "model.rpn.dir_offset=1.5707963"]]
+)
+def test_rpn_oracle_targets_decode_to_the_gt_yaw(frame):
+    det = build_detector(loader.load("synth-tiny", LIDAR_ONLY + frame))
     rpn = det.rpn
     cfg = rpn.cfg
     yaws = _test_yaws()
@@ -68,7 +72,7 @@ def test_rpn_oracle_targets_decode_to_the_gt_yaw():
         pos = t.labels > 0
         assert set(t.gt_index[pos].tolist()) == set(range(len(gt)))  # every box has anchors
         target = box_coder.encode(gt[t.gt_index], anchors)
-        bins = box_coder.direction_target(gt[t.gt_index, 6], cfg.dir_offset, cfg.num_dir_bins)
+        bins = rpn.direction_bins(gt[t.gt_index, 6], anchors)
         out = {
             "anchor_set": anchor_set,
             "box": target[None],

@@ -153,7 +153,14 @@ class RPNConfig(_Section):
         description="per class name (the dataset's classes must all be present)",
     )
     num_dir_bins: int = Field(2, ge=1)
-    dir_offset: float = Field(math.pi / 4, description="OpenPCDet DIR_OFFSET")
+    dir_offset: float = Field(
+        math.pi / 4, description="OpenPCDet DIR_OFFSET: where the bins start, in direction_frame"
+    )
+    direction_frame: Literal["ego", "view"] = Field(
+        "ego",
+        description="direction bins of the yaw itself (ego, OpenPCDet) or of the yaw relative "
+        "to the anchor's bearing from the sensor (view: facing towards / away from it)",
+    )
     focal_alpha: float = 0.25
     focal_gamma: float = 2.0
     smooth_l1_beta: float = Field(1.0 / 9.0, gt=0)

@@ -7,7 +7,9 @@ Three 1x1 convs on the BEV map give per anchor: class logits (one per class, sig
   normalised per sample by its number of positives;
 - rpn_box: smooth-L1 (beta 1/9) of the residuals of positive anchors, the yaw channel through
   the sin-difference, normalised the same way;
-- rpn_dir: cross-entropy of the direction bin of positive anchors.
+- rpn_dir: cross-entropy of the direction bin of positive anchors; the bins are of the yaw
+  (`direction_frame: ego`, OpenPCDet) or of the yaw minus the anchor's bearing from the
+  sensor (`view`: the observation angle, what the points' appearance depends on).
 
 Each is summed over the batch and divided by the batch size, then weighted. Proposals: the
 decoded boxes of a sample, scored by their best class probability, are reduced by
@@ -94,8 +96,7 @@ class RPNHead(nn.Module):
         box_loss = smooth_l1(pred, tgt, cfg.smooth_l1_beta).sum(-1)
         box_loss = (box_loss * reg_w).sum() / b
 
-        gt_yaw = targets[..., 6] + anchors[None, :, 6]
-        dir_t = box_coder.direction_target(gt_yaw, cfg.dir_offset, cfg.num_dir_bins)
+        dir_t = self.direction_bins(targets[..., 6] + anchors[None, :, 6], anchors[None])
         dir_loss = F.cross_entropy(out["dir"].flatten(0, 1), dir_t.flatten(), reduction="none")
         dir_loss = (dir_loss.view(b, -1) * reg_w).sum() / b
 
@@ -113,10 +114,29 @@ class RPNHead(nn.Module):
         anchors = out["anchor_set"]["anchors"]
         boxes = box_coder.decode(out["box"], anchors[None])
         bins = out["dir"].argmax(-1)
+        bearing = self._bearing(anchors)[None]
         yaw = box_coder.apply_direction(
-            boxes[..., 6], bins, self.cfg.dir_offset, self.cfg.num_dir_bins
+            boxes[..., 6] - bearing, bins, self.cfg.dir_offset, self.cfg.num_dir_bins
         )
+        if self.cfg.direction_frame == "view":
+            yaw = box_coder.wrap_angle(yaw + bearing)
         return torch.cat([boxes[..., :6], yaw[..., None]], -1)
+
+    def direction_bins(self, yaw: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+        """The direction bin (long) of each yaw (...) at its anchor (..., 7)."""
+        cfg = self.cfg
+        return box_coder.direction_target(
+            yaw - self._bearing(anchors), cfg.dir_offset, cfg.num_dir_bins
+        )
+
+    def _bearing(self, anchors: torch.Tensor) -> torch.Tensor:
+        """Per anchor the angle its direction bins are measured from: 0 in the ego frame; in
+        the view frame its bearing from the sensor (the ego origin), so that a bin says
+        "faces towards / away from the sensor", what the points show (the front face that
+        returns strongly is the one seen), wherever the object stands."""
+        if self.cfg.direction_frame == "ego":
+            return anchors.new_zeros(anchors.shape[:-1])
+        return torch.atan2(anchors[..., 1], anchors[..., 0])
 
     @torch.no_grad()
     @float32_region
