@@ -35,8 +35,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from aydiv_cli.model.batch import SampleBuilder
-
 sys.path.insert(0, str(Path(__file__).parent))
 from benchkit import VARIANTS  # noqa: E402
 
@@ -112,6 +110,28 @@ class PartTimer:
         return self.part(name, fn)(*a, **k)
 
 
+def _api():
+    """(load, build_detector, builder_for, resolve_split) of whichever tree is on the path:
+    this layout (preset/, model/build.py) or the base commit's (config/, model/detector.py)."""
+    try:
+        from aydiv_cli.evaluate import resolve_split
+        from aydiv_cli.model.batch import SampleBuilder
+        from aydiv_cli.model.build import build_detector
+        from aydiv_cli.preset.loader import load
+
+        def builder_for(loaded, cache_dir, split):
+            return SampleBuilder.for_split(loaded, cache_dir, split)
+    except ImportError:
+        from aydiv_cli.config.loader import load
+        from aydiv_cli.metrics import resolve_split
+        from aydiv_cli.model.detector import build_detector
+
+        def builder_for(loaded, cache_dir, split):
+            return build_detector(loaded).sample_builder_for(loaded, cache_dir, split)
+
+    return load, build_detector, builder_for, resolve_split
+
+
 def _batches(loaded, cache_dir: Path, n: int):
     from aydiv_cli.console import Output
     from aydiv_cli.convert import ensure_split
@@ -119,13 +139,11 @@ def _batches(loaded, cache_dir: Path, n: int):
     from aydiv_cli.data.dataset import EpochBatchSampler, TrainDataset
     from aydiv_cli.data.gtdb import ensure_database
     from aydiv_cli.model.batch import collate
-    from aydiv_cli.model.build import build_detector
 
     p = loaded.preset
     quiet = Output(json_mode=True)
     cache = ensure_split(loaded, cache_dir, p.dataset.splits.train, quiet)
-    probe = build_detector(loaded)
-    builder = probe.sample_builder_for(loaded, cache_dir, p.dataset.splits.train)
+    builder = _api()[2](loaded, cache_dir, p.dataset.splits.train)
     db = ensure_database(cache, quiet) if p.augment.gt_sampling.enabled else None
     aug = Augmenter(p.augment, list(p.dataset.classes), p.model.voxel.point_range, db)
     ds = TrainDataset(cache, builder, aug, p.train.seed, p.model.voxel.point_range)
@@ -147,14 +165,13 @@ def _flops(step) -> int:
 def run_child(args) -> dict:
     import torch
 
-    from aydiv_cli.model.build import build_detector
-    from aydiv_cli.preset import loader
     from aydiv_cli.train import quiet_library_warnings
     from aydiv_cli.train.optim import build_optimizer
 
+    load, build_detector, _, _ = _api()
     quiet_library_warnings()
     torch.set_num_threads(args.threads or os.cpu_count())
-    loaded = loader.load(args.preset, [*VARIANTS[args.variant], *args.set])
+    loaded = load(args.preset, [*VARIANTS[args.variant], *args.set])
     cfg = loaded.preset.train
     batches, data_s = _batches(loaded, args.cache_dir, args.steps + 1)
     torch.manual_seed(cfg.seed)
@@ -212,15 +229,15 @@ def run_child(args) -> dict:
 
 
 def _infer(model, loaded, args, torch) -> float:
-    from aydiv_cli import evaluate as M
     from aydiv_cli.console import Output
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.model.batch import collate
 
+    _, _, builder_for, resolve_split = _api()
     p = loaded.preset
-    split = M.resolve_split(loaded)
+    split = resolve_split(loaded)
     cache = ensure_split(loaded, args.cache_dir, split, Output(json_mode=True))
-    builder = SampleBuilder.for_split(loaded, args.cache_dir, split)
+    builder = builder_for(loaded, args.cache_dir, split)
     bs = p.infer.batch_size
     n = min(args.infer_frames, len(cache))
     batches = [
