@@ -57,8 +57,9 @@ def test_a_steps_run_trains_exactly_its_schedule(micro, tmp_path):
 def test_the_budget_sizes_steps_with_their_validations():
     cfg = TrainConfig(epochs=1, val={"every": 2})
     probe = S.Probe(s_per_step=0.5, infer_s_per_frame=0.25, steps_per_epoch=10, val_frames=8)
-    # 0.9 * 60 s = 54 s: 108 steps = 11 epochs -> 6 validations of 2 s -> (54 - 12) / 0.5
-    assert S.steps_for_budget(cfg, probe, 1.0) == 84
+    # 0.9 * 60 s = 54 s: 88 steps = 9 epochs -> 5 validations of 2 s: 44 + 10 = 54 s;
+    # 89 steps would need 54.5 s
+    assert S.steps_for_budget(cfg, probe, 1.0) == 88
     assert S.steps_for_budget(TrainConfig(val={"every": 0}), probe, 1.0) == 108
     assert S.steps_for_budget(cfg, probe, 0.001) == 1
 

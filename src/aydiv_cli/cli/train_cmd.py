@@ -128,8 +128,9 @@ def train(
             "--max-minutes",
             min=0.0,
             metavar="M",
-            help="size train.steps from a short probe so that the whole schedule (annealing "
-            "and validation included) fits M minutes, and stop (resumably) at M minutes",
+            help="size train.steps from a short probe so that the whole command (start-up, "
+            "annealing, validation and checkpoints included) fits M minutes, and stop "
+            "(resumably) at M minutes",
         ),
     ] = None,
     json_mode: JsonOpt = False,
@@ -143,7 +144,9 @@ def train(
     from aydiv_cli.train import quiet_library_warnings
     from aydiv_cli.train.engine import TrainOptions
     from aydiv_cli.train.engine import train as run_training
+    from aydiv_cli.train.schedule import command_origin
 
+    origin = command_origin()  # --max-minutes counts the whole command
     quiet_library_warnings()
     if deterministic and threads > 1:
         raise UsageError(f"--deterministic runs one compute thread; drop --threads {threads}")
@@ -169,6 +172,7 @@ def train(
         workers=n_workers,
         max_steps=max_steps,
         max_minutes=max_minutes,
+        budget_origin=origin,
         json_mode=json_mode,
         preset_ref=ref,
     )

@@ -79,6 +79,8 @@ class TrainOptions:
     workers: int = 2
     max_steps: int | None = None  # stop (resumable) once this many steps are done in total
     max_minutes: float | None = None  # stop (resumable) after this much training time
+    #: perf_counter value --max-minutes counts from (the command's start); None: the loop's
+    budget_origin: float | None = None
     json_mode: bool = False
     preset_ref: str | None = None
     #: test hook, called before each step with (rank, global_step, frame ids of this rank)
@@ -357,7 +359,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             reason = "max_steps"
         elif (
             self.opts.max_minutes is not None
-            and time.perf_counter() - started >= 60.0 * self.opts.max_minutes
+            and time.perf_counter() - (self.opts.budget_origin or started)
+            >= 60.0 * self.opts.max_minutes
         ):
             reason = "budget"
         codes = {None: 0, "budget": 1, "max_steps": 2, "interrupted": 3}

@@ -4,17 +4,23 @@
 `steps` steps, `ceil(steps / steps_per_epoch)` epochs of which the last may be partial, and
 the one-cycle (or cosine) schedule spans exactly those steps.
 
-`aydiv train --max-minutes M` sizes `train.steps` so that the whole schedule, annealing
-included, ends within the budget instead of being cut: a probe builds the run's trainer in
-a scratch folder under `--out`, times `PROBE_STEPS` training steps after one warm-up
-(reading and augmentation included) and one inference batch of the validation split, and
+`aydiv train --max-minutes M` sizes `train.steps` so that the whole command, start-up and
+annealing included, ends within the budget instead of being cut. The budget starts with the
+command (its imports counted at their CPU time, `command_origin`). A probe builds the run's
+trainer in a scratch folder under `--out` (timed: the real run builds it again), times
+`PROBE_STEPS` training steps after one warm-up (reading and augmentation included), one
+checkpoint save and one inference batch of the validation split. `train.steps` is then the
+largest n with
 
-    steps = floor(SAFETY * (60 M - validations x val frames x s/frame) / s_per_step)
+    elapsed + set-up + n x s_per_step + validations(n) x val frames x s/frame
+        + saves(n) x checkpoint_s  <=  SAFETY x 60 M
 
-where the validations are those that `train.val.every` schedules for that many steps (one
-fixed-point pass: the count is taken at the first estimate). The sized value is written into
-the run's preset (so `--resume` continues the same schedule) and `--max-minutes` still stops
-the run if the machine slows down.
+where elapsed is the budget already spent (imports, loading, the probe itself), validations
+are those `train.val.every` schedules for n steps, and saves the checkpoints the run writes
+for n steps (last.pt and the `checkpoint.every` epoch file at each epoch end, best.pt after
+a validation, the final save). The sized value is written into the run's preset (so
+`--resume` continues the same schedule) and `--max-minutes` still stops the run, counted
+from the same origin, if the machine slows down.
 """
 
 from __future__ import annotations
@@ -54,23 +60,44 @@ class Probe:
     infer_s_per_frame: float
     steps_per_epoch: int
     val_frames: int
+    setup_s: float = 0.0  # building the trainer (caches, model, optimiser)
+    checkpoint_s: float = 0.0  # one checkpoint save
+    elapsed_s: float = 0.0  # budget spent when the probe ended (imports, loading, probe)
+
+
+def command_origin() -> float:
+    """`time.perf_counter()` at the command's start: now, less the CPU time spent so far
+    (the imports, single-threaded: their CPU time is their wall time on an idle core)."""
+    return time.perf_counter() - time.process_time()
+
+
+def _every(epochs: int, every: int) -> int:
+    """Epoch ends out of `epochs` with epoch % every == 0 or the last one."""
+    return epochs // every + (1 if epochs % every else 0)
+
+
+def planned_seconds(cfg, probe: Probe, steps: int) -> float:
+    """Wall seconds the command takes for a `steps` schedule (see the module docstring)."""
+    epochs = math.ceil(steps / max(1, probe.steps_per_epoch))
+    every = cfg.val.every
+    vals = _every(epochs, every) if every and probe.val_frames else 0
+    saves = epochs + _every(epochs, max(1, cfg.checkpoint.every)) + vals + 1
+    return (probe.elapsed_s + probe.setup_s + steps * probe.s_per_step
+            + vals * probe.val_frames * probe.infer_s_per_frame
+            + saves * probe.checkpoint_s)  # fmt: skip
 
 
 def steps_for_budget(cfg, probe: Probe, minutes: float) -> int:
-    """`train.steps` whose whole schedule, its validations included, fits `minutes`."""
+    """The largest `train.steps` whose whole command fits `SAFETY x minutes` (at least 1)."""
     budget = SAFETY * 60.0 * minutes
-
-    def validations(steps: int) -> int:
-        every = cfg.val.every
-        if not every or not probe.val_frames:
-            return 0
-        epochs = math.ceil(steps / max(1, probe.steps_per_epoch))
-        return epochs // every + (1 if epochs % every else 0)
-
-    val_s = probe.val_frames * probe.infer_s_per_frame
-    steps = int(budget / max(probe.s_per_step, 1e-9))
-    steps = int((budget - validations(steps) * val_s) / max(probe.s_per_step, 1e-9))
-    return max(1, steps)
+    lo, hi = 1, max(1, int(budget / max(probe.s_per_step, 1e-9)))
+    while lo < hi:  # planned_seconds grows with steps: bisect for the last that fits
+        mid = (lo + hi + 1) // 2
+        if planned_seconds(cfg, probe, mid) <= budget:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
 
 
 def with_steps(loaded: LoadedPreset, steps: int, source: str) -> LoadedPreset:
@@ -80,8 +107,10 @@ def with_steps(loaded: LoadedPreset, steps: int, source: str) -> LoadedPreset:
     return loader.load_resolved(resolved, source)
 
 
-def probe(loaded: LoadedPreset, opts, out) -> Probe:
-    """Time the run's training step and inference in a scratch run folder under opts.out."""
+def probe(loaded: LoadedPreset, opts, out, origin: float | None = None, clock=time.perf_counter):
+    """Time the run's set-up, training step, checkpoint and inference in a scratch run folder
+    under opts.out; `elapsed_s` counts from `origin` (a `clock` value; None: the probe's
+    start)."""
     import torch
 
     from aydiv_cli.model.batch import collate
@@ -90,19 +119,25 @@ def probe(loaded: LoadedPreset, opts, out) -> Probe:
 
     scratch = Path(opts.out) / ".probe"
     shutil.rmtree(scratch, ignore_errors=True)
+    began = clock()
+    origin = began if origin is None else origin
     ctx = init_distributed(opts.device)
     try:
         popts = TrainOptions(out=scratch, cache_dir=opts.cache_dir, device=opts.device,
                              workers=0, json_mode=True, preset_ref=opts.preset_ref)  # fmt: skip
         t = Trainer(loaded, popts, _Quiet(), ctx)
+        setup_s = clock() - began
         b = t.cfg.batch_size
         n = len(t.dataset)
         times = []
         for i in range(PROBE_STEPS + 1):
-            start = time.perf_counter()
+            start = clock()
             batch = collate([t.dataset[(0, (i * b + j) % n)] for j in range(b)])
             t._train_step(batch)
-            times.append(time.perf_counter() - start)
+            times.append(clock() - start)
+        start = clock()
+        t._save()
+        checkpoint_s = clock() - start
         infer_s, val_frames = 0.0, 0
         if t.val_cache is not None and len(t.val_cache):
             val_frames = len(t.val_cache)
@@ -111,20 +146,23 @@ def probe(loaded: LoadedPreset, opts, out) -> Probe:
             t.module.eval()
             with torch.no_grad():
                 t.module.predict(vb)  # warm-up
-                start = time.perf_counter()
+                start = clock()
                 t.module.predict(vb)
-                infer_s = (time.perf_counter() - start) / k
+                infer_s = (clock() - start) / k
         if t.log is not None:
             t.log.close()
         return Probe(sorted(times[1:])[len(times[1:]) // 2], infer_s, t.steps_per_epoch,
-                     val_frames)  # fmt: skip
+                     val_frames, setup_s, checkpoint_s, clock() - origin)  # fmt: skip
     finally:
         ctx.close()
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def size_to_budget(loaded: LoadedPreset, opts, out, minutes: float) -> LoadedPreset:
-    """The preset with `train.steps` sized to `minutes` (see the module docstring)."""
+def size_to_budget(
+    loaded: LoadedPreset, opts, out, minutes: float, origin: float | None = None
+) -> LoadedPreset:
+    """The preset with `train.steps` sized to `minutes` from `origin` (a perf_counter value,
+    default: `opts.budget_origin`; see the module docstring)."""
     import os
 
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -133,10 +171,12 @@ def size_to_budget(loaded: LoadedPreset, opts, out, minutes: float) -> LoadedPre
         return loaded
     out.info(f"--max-minutes {minutes:g}: probing {PROBE_STEPS} training steps to size the "
              "schedule")  # fmt: skip
-    found = probe(loaded, opts, out)
+    found = probe(loaded, opts, out, opts.budget_origin if origin is None else origin)
     steps = steps_for_budget(loaded.preset.train, found, minutes)
     out.info(
-        f"  {found.s_per_step:.2f} s a step, {found.infer_s_per_frame:.2f} s a val frame -> "
-        f"train.steps={steps} ({steps / max(1, found.steps_per_epoch):.1f} epochs)"
+        f"  {found.s_per_step:.2f} s a step, {found.infer_s_per_frame:.2f} s a val frame, "
+        f"{found.checkpoint_s:.2f} s a checkpoint, {found.setup_s:.1f} s set-up, "
+        f"{found.elapsed_s:.1f} s spent -> train.steps={steps} "
+        f"({steps / max(1, found.steps_per_epoch):.1f} epochs)"
     )
     return with_steps(loaded, steps, f"{opts.preset_ref or 'the preset'} with --max-minutes")
