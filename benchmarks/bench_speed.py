@@ -123,6 +123,7 @@ def _api():
             return SampleBuilder.for_split(loaded, cache_dir, split)
     except ImportError:
         from aydiv_cli.config.loader import load
+
         from aydiv_cli.metrics import resolve_split
         from aydiv_cli.model.detector import build_detector
 
