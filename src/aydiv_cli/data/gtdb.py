@@ -78,7 +78,7 @@ class GTDatabase:
             t = pq.ParquetFile(path / "objects.parquet").read()  # (read_table: +pandas import)
         except (OSError, ValueError, pa.ArrowException) as e:
             raise DataError(f"{path}: unreadable ground-truth database ({e})") from None
-        col = {n: t.column(n).to_numpy(zero_copy_only=False) for n in t.column_names}
+        col = {n: _to_numpy(t.column(n)) for n in t.column_names}
         return cls(
             path=path,
             point_features=tuple(meta["point_features"]),
@@ -110,6 +110,16 @@ class GTDatabase:
         starts = np.repeat(self.offset[index], counts)
         within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
         return np.asarray(self._points[starts + within]), owner
+
+
+def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """A column as numpy without pyarrow's `to_numpy` (which imports pandas: ~1 s of
+    start-up): strings as an object array, fixed-width numbers from their data buffer."""
+    a = column.combine_chunks()
+    if pa.types.is_string(a.type) or pa.types.is_large_string(a.type) or a.null_count:
+        return np.asarray(a.to_pylist(), dtype=object)
+    dtype = np.dtype(a.type.to_pandas_dtype())
+    return np.frombuffer(a.buffers()[1], dtype, len(a), a.offset * dtype.itemsize).copy()
 
 
 def _read_meta(path: Path) -> dict | None:

@@ -46,9 +46,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from aydiv_cli.geometry import iou3d_aligned
 from aydiv_cli.predictions import BoxTable
@@ -273,6 +270,9 @@ def _match_family(
 
 def components(e_pd, e_gt, n_pd: int, n_gt: int) -> np.ndarray:
     """Connected component of every node of the bipartite graph (predictions, then GT)."""
+    from scipy.sparse import coo_matrix  # (imported here: a second of start-up for `train`)
+    from scipy.sparse.csgraph import connected_components
+
     graph = coo_matrix((np.ones(len(e_pd)), (e_pd, n_pd + e_gt)), shape=(n_pd + n_gt, n_pd + n_gt))
     return connected_components(graph, directed=False)[1]
 
@@ -348,6 +348,8 @@ def _solve_component(edges, e_pd, e_gt, e_w, kmax):
     w[li, lj] = e_w[edges].astype(np.float64) * scale - tie
     edge_of = np.full((npd, ngt), -1, np.int64)
     edge_of[li, lj] = edges
+    from scipy.optimize import linear_sum_assignment
+
     km = kmax[pds]
     levels = np.unique(km[km >= 0])
     sel, lo, hi = [], [], []
