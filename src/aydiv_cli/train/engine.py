@@ -353,14 +353,14 @@ class Trainer(CheckpointPolicy, Validation, Progress):
     def _stop_reason(self, started: float) -> str | None:
         """Why to stop now (the same answer on every rank), or None."""
         reason = None
+        origin = started if self.opts.budget_origin is None else self.opts.budget_origin
         if self.stop.requested:
             reason = "interrupted"
         elif self.opts.max_steps is not None and self.global_step >= self.opts.max_steps:
             reason = "max_steps"
         elif (
             self.opts.max_minutes is not None
-            and time.perf_counter() - (self.opts.budget_origin or started)
-            >= 60.0 * self.opts.max_minutes
+            and time.perf_counter() - origin >= 60.0 * self.opts.max_minutes
         ):
             reason = "budget"
         codes = {None: 0, "budget": 1, "max_steps": 2, "interrupted": 3}
