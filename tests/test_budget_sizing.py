@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import itertools
+import time
 
 import pytest
 from trainkit import micro_cache, micro_preset
 
+from aydiv_cli.console import Output
 from aydiv_cli.preset import loader
 from aydiv_cli.train import schedule as S
 from aydiv_cli.train.config import TrainConfig
-from aydiv_cli.train.engine import TrainOptions
+from aydiv_cli.train.engine import TrainOptions, train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -61,3 +63,16 @@ def test_the_probe_times_set_up_steps_checkpoint_and_inference(tmp_path_factory,
     assert p.infer_s_per_frame == pytest.approx(0.5 / k)
     assert p.elapsed_s == pytest.approx(15 * 0.5 + 10.0)
     assert not (tmp_path / "run" / ".probe").exists()
+
+
+def test_the_budget_stop_counts_from_the_command_origin(tmp_path_factory, tmp_path):
+    preset, cache = micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
+    loaded = loader.load(str(preset), ["train.val.every=0"])
+    spent = time.perf_counter() - 120.0  # the command started two minutes ago
+    opts = TrainOptions(out=tmp_path / "r", cache_dir=cache, workers=0, json_mode=True,
+                        max_minutes=1.0, budget_origin=spent)  # fmt: skip
+    s = train(loaded, opts, Output(json_mode=True))
+    assert (s.stopped, s.global_step) == ("budget", 0)
+    fresh = TrainOptions(out=tmp_path / "f", cache_dir=cache, workers=0, json_mode=True,
+                         max_minutes=1.0, max_steps=2)  # fmt: skip
+    assert train(loaded, fresh, Output(json_mode=True)).global_step == 2
