@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -141,12 +142,11 @@ def train(
     command with --resume continues exactly where it stopped. Under torchrun every process
     takes its share of each global batch (train.batch_size); rank 0 logs and saves.
     """
+    origin = time.perf_counter()  # --max-minutes counts from here
     from aydiv_cli.train import quiet_library_warnings
     from aydiv_cli.train.engine import TrainOptions
     from aydiv_cli.train.engine import train as run_training
-    from aydiv_cli.train.schedule import command_origin
 
-    origin = command_origin()  # --max-minutes counts the whole command
     quiet_library_warnings()
     if deterministic and threads > 1:
         raise UsageError(f"--deterministic runs one compute thread; drop --threads {threads}")

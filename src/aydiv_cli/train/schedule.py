@@ -5,17 +5,18 @@
 the one-cycle (or cosine) schedule spans exactly those steps.
 
 `aydiv train --max-minutes M` sizes `train.steps` so that the whole command, start-up and
-annealing included, ends within the budget instead of being cut. The budget starts with the
-command (its imports counted at their CPU time, `command_origin`). A probe builds the run's
-trainer in a scratch folder under `--out` (timed: the real run builds it again), times
-`PROBE_STEPS` training steps after one warm-up (reading and augmentation included), one
-checkpoint save and one inference batch of the validation split. `train.steps` is then the
-largest n with
+annealing included, ends within the budget instead of being cut. The budget starts when the
+`train` command's body starts (`TrainOptions.budget_origin`; the command line's imports
+before it, torch among them, 2-3 s on an idle core, are left to the margin). A probe
+builds the run's trainer in a scratch folder under `--out` (timed: the real run builds it
+again), times `PROBE_STEPS` training steps after one warm-up (reading and augmentation
+included), one checkpoint save and one inference batch of the validation split.
+`train.steps` is then the largest n with
 
     elapsed + set-up + n x s_per_step + validations(n) x val frames x s/frame
         + saves(n) x checkpoint_s  <=  SAFETY x 60 M
 
-where elapsed is the budget already spent (imports, loading, the probe itself), validations
+where elapsed is the budget already spent (loading the preset, the probe itself), validations
 are those `train.val.every` schedules for n steps, and saves the checkpoints the run writes
 for n steps (last.pt and the `checkpoint.every` epoch file at each epoch end, best.pt after
 a validation, the final save). The sized value is written into the run's preset (so
@@ -35,7 +36,7 @@ from aydiv_cli.preset import loader
 from aydiv_cli.preset.loader import LoadedPreset
 
 PROBE_STEPS = 3
-SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise, checkpoints)
+SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise, imports)
 
 
 def total_steps(cfg, steps_per_epoch: int) -> int:
@@ -62,13 +63,7 @@ class Probe:
     val_frames: int
     setup_s: float = 0.0  # building the trainer (caches, model, optimiser)
     checkpoint_s: float = 0.0  # one checkpoint save
-    elapsed_s: float = 0.0  # budget spent when the probe ended (imports, loading, probe)
-
-
-def command_origin() -> float:
-    """`time.perf_counter()` at the command's start: now, less the CPU time spent so far
-    (the imports, single-threaded: their CPU time is their wall time on an idle core)."""
-    return time.perf_counter() - time.process_time()
+    elapsed_s: float = 0.0  # budget spent when the probe ended (loading, the probe)
 
 
 def _every(epochs: int, every: int) -> int:
