@@ -76,3 +76,14 @@ def test_the_budget_stop_counts_from_the_command_origin(tmp_path_factory, tmp_pa
     fresh = TrainOptions(out=tmp_path / "f", cache_dir=cache, workers=0, json_mode=True,
                          max_minutes=1.0, max_steps=2)  # fmt: skip
     assert train(loaded, fresh, Output(json_mode=True)).global_step == 2
+
+
+def test_a_fresh_process_counts_its_start_an_old_one_the_command(monkeypatch):
+    age = S._process_age()
+    assert age is None or 0 <= age < 1e7  # (Linux: seconds since this process started)
+    monkeypatch.setattr(S, "_process_age", lambda: 5.0)
+    assert time.perf_counter() - S.command_origin() == pytest.approx(5.0, abs=0.5)
+    monkeypatch.setattr(S, "_process_age", lambda: S.FRESH_PROCESS_S + 1)
+    assert time.perf_counter() - S.command_origin() == pytest.approx(0.0, abs=0.5)
+    monkeypatch.setattr(S, "_process_age", lambda: None)
+    assert time.perf_counter() - S.command_origin() == pytest.approx(0.0, abs=0.5)

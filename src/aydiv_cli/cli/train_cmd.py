@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated
 
@@ -142,7 +141,9 @@ def train(
     command with --resume continues exactly where it stopped. Under torchrun every process
     takes its share of each global batch (train.batch_size); rank 0 logs and saves.
     """
-    origin = time.perf_counter()  # --max-minutes counts from here
+    from aydiv_cli.train.schedule import command_origin
+
+    origin = command_origin()  # what --max-minutes counts from
     from aydiv_cli.train import quiet_library_warnings
     from aydiv_cli.train.engine import TrainOptions
     from aydiv_cli.train.engine import train as run_training

@@ -5,9 +5,9 @@
 the one-cycle (or cosine) schedule spans exactly those steps.
 
 `aydiv train --max-minutes M` sizes `train.steps` so that the whole command, start-up and
-annealing included, ends within the budget instead of being cut. The budget starts when the
-`train` command's body starts (`TrainOptions.budget_origin`; the command line's imports
-before it, torch among them, 2-3 s on an idle core, are left to the margin). A probe
+annealing included, ends within the budget instead of being cut. The budget counts from
+the process's start (`command_origin`: a fresh `aydiv train`, its imports included), or from
+the command's body in an older process (a test running the command in-process). A probe
 builds the run's trainer in a scratch folder under `--out` (timed: the real run builds it
 again), times `PROBE_STEPS` training steps after one warm-up (reading and augmentation
 included), one checkpoint save and one inference batch of the validation split.
@@ -16,7 +16,7 @@ included), one checkpoint save and one inference batch of the validation split.
     elapsed + set-up + n x s_per_step + validations(n) x val frames x s/frame
         + saves(n) x checkpoint_s  <=  SAFETY x 60 M
 
-where elapsed is the budget already spent (loading the preset, the probe itself), validations
+where elapsed is the budget already spent (imports, the preset, the probe), validations
 are those `train.val.every` schedules for n steps, and saves the checkpoints the run writes
 for n steps (last.pt and the `checkpoint.every` epoch file at each epoch end, best.pt after
 a validation, the final save). The sized value is written into the run's preset (so
@@ -27,6 +27,7 @@ from the same origin, if the machine slows down.
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -36,7 +37,8 @@ from aydiv_cli.preset import loader
 from aydiv_cli.preset.loader import LoadedPreset
 
 PROBE_STEPS = 3
-SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise, imports)
+SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise)
+FRESH_PROCESS_S = 60.0  # a process younger than this at the command's start was started for it
 
 
 def total_steps(cfg, steps_per_epoch: int) -> int:
@@ -64,6 +66,25 @@ class Probe:
     setup_s: float = 0.0  # building the trainer (caches, model, optimiser)
     checkpoint_s: float = 0.0  # one checkpoint save
     elapsed_s: float = 0.0  # budget spent when the probe ended (loading, the probe)
+
+
+def _process_age() -> float | None:
+    """Seconds since this process started (Linux /proc), or None where unknown."""
+    try:
+        stat = Path("/proc/self/stat").read_text()
+        start_ticks = int(stat.rsplit(")", 1)[1].split()[19])  # field 22, starttime
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+def command_origin() -> float:
+    """The `time.perf_counter()` value a command's budget counts from: the process's start
+    when it started less than `FRESH_PROCESS_S` ago, else now."""
+    now = time.perf_counter()
+    age = _process_age()
+    return now - age if age is not None and 0 <= age < FRESH_PROCESS_S else now
 
 
 def _every(epochs: int, every: int) -> int:
