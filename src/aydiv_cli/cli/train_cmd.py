@@ -117,8 +117,9 @@ def train(
             "--max-minutes",
             min=0.0,
             metavar="M",
-            help="size train.steps from a short probe so that the whole schedule (annealing "
-            "and validation included) fits M minutes, and stop (resumably) at M minutes",
+            help="size train.steps from a short probe so that the whole command (start-up, "
+            "annealing, validation and checkpoints included) fits M minutes, and stop "
+            "(resumably) at M minutes",
         ),
     ] = None,
     json_mode: JsonOpt = False,
@@ -130,6 +131,9 @@ def train(
     command with --resume continues exactly where it stopped. Under torchrun every process
     takes its share of each global batch (train.batch_size); rank 0 logs and saves.
     """
+    from aydiv_cli.train.schedule import command_origin
+
+    origin = command_origin()  # what --max-minutes counts from
     from aydiv_cli.train import quiet_library_warnings
     from aydiv_cli.train.engine import TrainOptions
     from aydiv_cli.train.engine import train as run_training
@@ -163,6 +167,7 @@ def train(
         workers=n_workers,
         max_steps=max_steps,
         max_minutes=max_minutes,
+        budget_origin=origin,
         json_mode=json_mode,
         preset_ref=ref,
     )
