@@ -1,17 +1,20 @@
-# A tiny synthetic world for tests and smoke runs: trains and evaluates in well under a
-# minute on one CPU core.
+# A tiny synthetic world for the README's first command, CI smoke runs and plugin
+# experiments: a few CPU minutes from nothing to a scored detector.
 description: tiny synthetic world (32-beam LiDAR, one 256x128 camera, 30 m) for fast CPU runs
 base: synth
 dataset:
   name: synth-tiny
-# A few minutes of training on a laptop CPU (the README's first command): 8 epochs of 32
-# two-frame steps; validation after epochs 4 and 8.
+# 640 two-frame steps over 1024 generated frames (generation is cheap: about a minute), each
+# frame seen little more than once, so that the detector learns the world rather than
+# memorising it: on these 200 val frames 640 steps over 1024 frames reached mAP L2 0.28
+# where 512 steps over the former 64 frames reached 0.19 (benchmarks/results/
+# synth-tiny-preset.jsonl). Validation once, after the last step.
 train:
-  epochs: 8
+  steps: 640
   batch_size: 2
   optimizer: {lr: 0.003}
-  log_every: 8
-  val: {every: 4, batch_size: 4}
+  log_every: 16
+  val: {every: 2, batch_size: 4}
 augment:
   gt_sampling: {per_frame: {VEHICLE: 10, PEDESTRIAN: 10, CYCLIST: 10}, min_points: 5}
 infer:
@@ -19,7 +22,7 @@ infer:
 source:
   name: synth
   config:
-    frames: {train: 64, val: 16}
+    frames: {train: 1024, val: 200}
     frames_per_shard: 16
     world:
       range_m: 30.0

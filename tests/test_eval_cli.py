@@ -159,10 +159,11 @@ def test_av2_and_kitti_on_a_preset(synth):
     doc = json.loads(r.stdout)
     assert doc["headline"]["name"] == "Car_3d/moderate_R40"
     # Perfect boxes, all scored 0.9: N valid GT give N thresholds of precision 1, and R40
-    # leaves out slot 0, so (N - 1) / 40. (Most tiny-camera GT are under 25 px: ignored.)
+    # leaves out slot 0, so min(N - 1, 40) / 40. (Most tiny-camera GT are under 25 px:
+    # ignored.)
     n_valid = doc["details"]["counts"]["Car_3d/moderate"]["num_valid_gt"]
     assert n_valid >= 3
-    assert doc["headline"]["value"] == pytest.approx((n_valid - 1) / 40 * 100)
+    assert doc["headline"]["value"] == pytest.approx(min(n_valid - 1, 40) / 40 * 100)
     assert set(doc["metrics"]) == {
         f"{c}_{m}" for c in ("Car", "Pedestrian", "Cyclist") for m in ("3d", "bev")
     }

@@ -143,8 +143,8 @@ def test_unmapped_categories_drawn_grey(tmp_path):
     "args, says",
     [
         (["--frame", "nope/1"], "--frame 'nope/1': no such frame in split 'val'"),
-        (["--index", "999"], "--index 999: split 'val' has 16 frames (--index 0..15)"),
-        (["--index", "-17"], "--index -17: split 'val' has 16 frames"),
+        (["--index", "999"], "--index 999: split 'val' has 200 frames (--index 0..199)"),
+        (["--index", "-201"], "--index -201: split 'val' has 200 frames"),
         (["--split", "nope"], "--split nope: source 'synth' has no split (it has: train, val)"),
         (["--frame", "x", "--index", "1"], "give --frame ID or --index N, not both"),
         (["--pred", "missing.parquet"], "--pred missing.parquet: no such file"),
