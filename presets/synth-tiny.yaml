@@ -4,13 +4,13 @@ description: tiny synthetic world (32-beam LiDAR, one 256x128 camera, 30 m) for 
 base: synth
 dataset:
   name: synth-tiny
-# 640 two-frame steps over 1024 generated frames (generation is cheap: about a minute), each
-# frame seen little more than once, so that the detector learns the world rather than
-# memorising it: on these 200 val frames 640 steps over 1024 frames reached mAP L2 0.28
-# where 512 steps over the former 64 frames reached 0.19 (benchmarks/results/
-# synth-tiny-preset.jsonl). Validation once, after the last step.
+# 1024 two-frame steps (two epochs) over 1024 generated frames (generation is cheap: about
+# 20 s), so that the detector learns the world rather than memorising it: on these 200 val
+# frames 640 steps over 1024 frames reached mAP L2 0.28 where 512 steps over the former 64
+# frames reached 0.19 (benchmarks/results/synth-tiny-preset.jsonl). Validation once, after
+# the last step. The README's train + infer + eval: about 7 minutes on 2 cores.
 train:
-  steps: 640
+  steps: 1024
   batch_size: 2
   optimizer: {lr: 0.003}
   log_every: 16
