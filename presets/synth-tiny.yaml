@@ -10,7 +10,7 @@ dataset:
 # frames reached 0.19 (benchmarks/results/synth-tiny-preset.jsonl). Validation once, after
 # the last step. The README's train + infer + eval: about 7 minutes on 2 cores.
 train:
-  steps: 1024
+  epochs: 2  # 512 steps each (train.steps would override epochs set with --set)
   batch_size: 2
   optimizer: {lr: 0.003}
   log_every: 16
