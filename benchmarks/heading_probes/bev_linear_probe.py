@@ -17,7 +17,7 @@ from aydiv_cli.preset import loader
 
 torch.set_num_threads(1)
 ckpt = sys.argv[1] if len(sys.argv) > 1 else None
-loaded = loader.load("synth-tiny")
+loaded = loader.load("synth-tiny", ["source.config.frames.train=64", "source.config.frames.val=16"])
 src = loaded.preset.source.create("source")
 train = [f for s in ("00000", "00001") for f in src.frames("train", s, limit=16)]
 val = list(src.frames("val", "00000", limit=16))

@@ -9,37 +9,19 @@ import os
 import sys
 import time
 
-import numpy as np
 import torch
+from probe_data import probe_setup
 from torch import nn
 
 from aydiv_cli.data.augment import world_transform
 from aydiv_cli.model import box_coder
 from aydiv_cli.model.anchors import assign_anchors
-from aydiv_cli.model.batch import SampleBuilder, collate
-from aydiv_cli.model.build import build_detector
-from aydiv_cli.preset import loader
+from aydiv_cli.model.batch import collate
 
-torch.set_num_threads(1)
 steps = int(sys.argv[1])
-LIDAR = ["model.image_backbone.name=none", "model.fusion.name=none", "model.roi_fusion.name=none"]
 NT = int(os.environ.get("NTRAIN", 64))
-loaded = loader.load("synth-tiny", LIDAR + [f"source.config.frames.train={NT}"])
-src = loaded.preset.source.create("source")
-train = [
-    f
-    for u in src.units("train")
-    for f in src.frames("train", u.name if hasattr(u, "name") else u.unit)
-]
-print("train frames", len(train), flush=True)
-val = list(src.frames("val", "00000", limit=16))
-torch.manual_seed(0)
-det = build_detector(loaded)
-sb = SampleBuilder.for_preset(loaded)
-tr_s = [sb(f) for f in train]
-va_s = [sb(f) for f in val]
-rng = np.random.default_rng(0)
-world = loaded.preset.augment.world
+loaded, det, tr_s, va_s, rng, world = probe_setup([], NT)
+print("train frames", len(tr_s), flush=True)
 pr = loaded.preset.model.voxel.point_range
 H, W, cell = 64, 40, 0.8
 

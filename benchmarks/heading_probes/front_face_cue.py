@@ -11,7 +11,7 @@ import torch
 from aydiv_cli.geometry.boxes import points_in_boxes, points_to_box_frame
 from aydiv_cli.preset import loader
 
-loaded = loader.load("synth-tiny")
+loaded = loader.load("synth-tiny", ["source.config.frames.train=64", "source.config.frames.val=16"])
 src = loaded.preset.source.create("source")
 fr = list(src.frames("val", "00000", limit=16)) + list(src.frames("train", "00000", limit=16))
 rows = []

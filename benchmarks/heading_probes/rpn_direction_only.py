@@ -10,15 +10,13 @@ import os
 import sys
 import time
 
-import numpy as np
 import torch
+from probe_data import probe_setup
 
 from aydiv_cli.data.augment import world_transform
 from aydiv_cli.model import box_coder
 from aydiv_cli.model.anchors import assign_anchors
-from aydiv_cli.model.batch import SampleBuilder, collate
-from aydiv_cli.model.build import build_detector
-from aydiv_cli.preset import loader
+from aydiv_cli.model.batch import collate
 
 mode = sys.argv[1]  # dir | all
 
@@ -36,21 +34,7 @@ if os.environ.get("NORM"):
     D.voxelize = vox
 steps = int(sys.argv[2])
 extra = sys.argv[3:]
-torch.set_num_threads(1)
-LIDAR = ["model.image_backbone.name=none", "model.fusion.name=none", "model.roi_fusion.name=none"]
-loaded = loader.load("synth-tiny", LIDAR + extra)
-src = loaded.preset.source.create("source")
-train = [f for s in ("00000", "00001") for f in src.frames("train", s, limit=16)][
-    : int(os.environ.get("NTRAIN", 32))
-]
-val = list(src.frames("val", "00000", limit=16))
-torch.manual_seed(0)
-det = build_detector(loaded)
-sb = SampleBuilder.for_preset(loaded)
-tr_s = [sb(f) for f in train]
-va_s = [sb(f) for f in val]
-rng = np.random.default_rng(0)
-world = loaded.preset.augment.world
+loaded, det, tr_s, va_s, rng, world = probe_setup(extra, 64, int(os.environ.get("NTRAIN", 32)))
 opt = torch.optim.AdamW(det.parameters(), lr=3e-3, weight_decay=0.01)
 sched = torch.optim.lr_scheduler.OneCycleLR(opt, 3e-3, total_steps=steps, pct_start=0.4)
 cfg = det.rpn.cfg
