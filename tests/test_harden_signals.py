@@ -43,10 +43,10 @@ def _convert(plugin, tmp_path, workers="2"):
     ]  # fmt: skip
 
 
-def _start(plugin, tmp_path):
-    """`aydiv convert --workers 2` of 4 units of 1.5 s each; its workers mark their units."""
+def _start(plugin, tmp_path, unit_seconds: float = 0.3):
+    """`aydiv convert --workers 2` of 4 slow units; its workers mark their units."""
     (tmp_path / "markers").mkdir()
-    env = {"SLOW_SECONDS": "0.3", "SLOW_MARKERS": str(tmp_path / "markers")}
+    env = {"SLOW_SECONDS": str(unit_seconds), "SLOW_MARKERS": str(tmp_path / "markers")}
     return start(_convert(plugin, tmp_path), tmp_path / "stderr", plugin, env)
 
 
@@ -125,7 +125,9 @@ def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, t
 
 def test_ctrl_c_while_workers_start_gives_no_traceback(plugin, tmp_path):
     err = tmp_path / "stderr"
-    proc = _start(plugin, tmp_path)
+    # units slow enough that the whole conversion cannot finish before the signal lands, on
+    # a loaded machine too (with 0.3 s units it sometimes did, and exited 0)
+    proc = _start(plugin, tmp_path, unit_seconds=5.0)
     try:
         wait_for(lambda: len(children(proc.pid)) >= 2, proc, 90, "worker processes", err)
         os.killpg(proc.pid, signal.SIGINT)  # while they import, before any unit started
