@@ -33,7 +33,7 @@ from aydiv_cli.console import Output
 from aydiv_cli.contracts.source import OnError, SourceStage
 from aydiv_cli.errors import DataError, UsageError
 from aydiv_cli.frames import Frame
-from aydiv_cli.preset.loader import LoadedPreset
+from aydiv_cli.preset.loader import LoadedPreset, differing_keys
 from aydiv_cli.safe_names import path_component
 from aydiv_cli.validate import DEFAULT_MAX_POINT_RANGE, ValueProblem, check_frame
 
@@ -268,15 +268,6 @@ def convert_split(
     return summary
 
 
-def _differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two nested dicts (a key missing on one side
-    differs)."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        keys = sorted(set(a) | set(b), key=str)
-        return [d for k in keys for d in _differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")]
-    return [] if a == b else [prefix.rstrip(".")]
-
-
 def _check_generated_from(cache: FrameCache, loaded: LoadedPreset, path: Path) -> None:
     """A generated split is only reused for the source config that generated it: another
     config (e.g. --set source.config.frames.train=1024) would otherwise train silently on the
@@ -286,7 +277,7 @@ def _check_generated_from(cache: FrameCache, loaded: LoadedPreset, path: Path) -
     if have is None or have == want["source_hash"]:
         return
     theirs = cache.manifest.data.get("source", {})
-    keys = _differing_keys(theirs.get("config", {}), want["source"]["config"])
+    keys = differing_keys(theirs.get("config", {}), want["source"]["config"])
     if theirs.get("limit") != want["source"]["limit"]:
         keys.append("limit")
     shown = ", ".join(f"source.config.{k}" if k != "limit" else "--limit" for k in keys[:4])
