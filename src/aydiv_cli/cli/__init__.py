@@ -33,7 +33,6 @@ def _root(
     version: bool = typer.Option(
         False,
         "--version",
-        metavar=" ",
         callback=_version,
         is_eager=True,
         help="print the version and exit",

@@ -70,9 +70,7 @@ def ablate(
     overrides: SetOpt = None,
     dry_run: Annotated[
         bool,
-        typer.Option(
-            "--dry-run", metavar=" ", help="check every row, print the runs and exit (no training)"
-        ),
+        typer.Option("--dry-run", help="check every row, print the runs and exit (no training)"),
     ] = False,
     nproc_per_node: Annotated[
         int | None,

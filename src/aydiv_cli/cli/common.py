@@ -80,9 +80,7 @@ DeviceOpt = Annotated[
 ]
 JsonOpt = Annotated[
     bool,
-    typer.Option(
-        "--json", metavar=" ", help="print one JSON document on stdout; human output on stderr"
-    ),
+    typer.Option("--json", help="print one JSON document on stdout; human output on stderr"),
 ]
 
 

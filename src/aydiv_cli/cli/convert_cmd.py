@@ -81,9 +81,7 @@ def convert(
     ] = DEFAULT_MAX_POINT_RANGE,
     status: Annotated[
         bool,
-        typer.Option(
-            "--status", metavar=" ", help="only show what the cache holds (skipped units too)"
-        ),
+        typer.Option("--status", help="only show what the cache holds (skipped units too)"),
     ] = False,
     json_mode: JsonOpt = False,
 ) -> None:

@@ -45,9 +45,7 @@ def show(
     preset: Annotated[str, typer.Argument(help="preset name or YAML path")],
     resolved: Annotated[
         bool,
-        typer.Option(
-            "--resolved", metavar=" ", help="merge bases, apply --set, fill every default"
-        ),
+        typer.Option("--resolved", help="merge bases, apply --set, fill every default"),
     ] = False,
     overrides: SetOpt = None,
     json_mode: JsonOpt = False,

@@ -55,7 +55,6 @@ DeterministicOpt = Annotated[
     bool,
     typer.Option(
         "--deterministic",
-        metavar=" ",
         help="one compute thread: bit-exact CPU runs and resumes (spconv's CPU kernels are "
         "not deterministic with more)",
     ),
@@ -73,7 +72,6 @@ ResumeOpt = Annotated[
     bool,
     typer.Option(
         "--resume",
-        metavar=" ",
         help="continue the run in --out exactly where it stopped (its own preset)",
     ),
 ]
