@@ -123,11 +123,9 @@ def test_signal_to_the_group_stops_convert_cleanly_and_rerun_completes(plugin, t
     assert out["units_already_complete"] == len(recorded)
 
 
-# Known open race (found by two CI runs of a fresh clone under load): a SIGINT that lands
-# while the pool's workers are being spawned is sometimes not acted on — with 0.3 s units
-# the conversion then completed and exited 0, with 5 s units it was still running 30 s
-# after the signal. It passes on a quiet machine; kept out of the default suite until fixed.
-@pytest.mark.slow
+# Under load, a SIGINT while the pool's workers spawned used to be lost (the conversion
+# completed and exited 0, or went on): the mechanism and its fix, deterministically, in
+# tests/test_stop_deferred.py.
 def test_ctrl_c_while_workers_start_gives_no_traceback(plugin, tmp_path):
     err = tmp_path / "stderr"
     # units slow enough that the whole conversion cannot finish before the signal lands

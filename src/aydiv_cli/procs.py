@@ -20,8 +20,9 @@ only parents record work in a manifest.
 Starting workers. `stop_signals_blocked()`: the parent blocks SIGINT / SIGTERM while it
 spawns workers; a child inherits the mask, so a Ctrl-C while workers start never reaches a
 half-started interpreter (a traceback from its imports) and is discarded by the worker's
-initializer, while the parent gets it as soon as the block lifts. `stop_workers` sends
-SIGTERM to stoppable workers and kills those still alive after a grace period.
+initializer. The parent itself records the signal (`StopRequest`) and acts on it between
+steps of its pool loop, never inside the pool's own code. `stop_workers` sends SIGTERM to
+stoppable workers and kills those still alive after a grace period.
 """
 
 from __future__ import annotations
@@ -77,10 +78,20 @@ def exit_code(err: BaseException | None = None) -> int:
 
 class StopRequest:
     """SIGINT / SIGTERM -> `requested` (the signal), for a loop to honour at its next step
-    boundary (checkpoint, then stop); a second SIGINT raises KeyboardInterrupt at once."""
+    boundary (checkpoint, then stop); a second SIGINT raises KeyboardInterrupt at once.
 
-    def __init__(self):
+    `raise_if_requested()` turns a recorded signal into its exception (KeyboardInterrupt, or
+    `Terminated` for SIGTERM) at a point the caller chose. `deferred`: a second SIGINT is
+    recorded too (for a loop that checks every fraction of a second), and a signal still
+    recorded when the block ends without an error is raised there, so none is lost. Why a
+    caller defers rather than blocks: a signal blocked in the main thread is still taken by any
+    other thread that does not block it (OpenBLAS's and OpenMP's, started at import), and
+    Python then runs the handler in the main thread at its next bytecode, e.g. inside
+    `concurrent.futures` while it spawns a worker, leaving the pool half-started."""
+
+    def __init__(self, deferred: bool = False):
         self.requested: int | None = None
+        self.deferred = deferred
         self._old: dict = {}
 
     def __enter__(self):
@@ -90,14 +101,24 @@ class StopRequest:
         return self
 
     def _handle(self, signum, _frame):
-        if self.requested is not None and signum == signal.SIGINT:
+        if self.requested is not None and signum == signal.SIGINT and not self.deferred:
             raise KeyboardInterrupt
         self.requested = signum
         note(signum)
 
-    def __exit__(self, *exc):
+    def raise_if_requested(self) -> None:
+        if self.requested is None:
+            return
+        signum, self.requested = self.requested, None
+        if signum == signal.SIGTERM:
+            raise Terminated(signum)
+        raise KeyboardInterrupt
+
+    def __exit__(self, exc_type, *_):
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        if exc_type is None and self.deferred:
+            self.raise_if_requested()
         return False
 
 

@@ -8,7 +8,8 @@ parent (which updates the manifest under its lock). An error in any unit cancels
 units not yet started and propagates.
 
 Workers are stoppable `procs` workers: they die with the parent (kill -9 included), leave
-Ctrl-C to it, stop cleanly on SIGTERM, and are started with those signals held back. When
+Ctrl-C to it, stop cleanly on SIGTERM, and are started with those signals held back; the
+parent acts on a stop signal between the steps of its loop (`procs.StopRequest`). When
 the parent stops (Ctrl-C, SIGTERM, an error) it stops the running units too
 (`procs.stop_workers`: their temporary files are removed) and records nothing more.
 """
@@ -118,14 +119,17 @@ def run_units(
         initargs=(init, init_args, queue, os.getpid()),
     ) as pool:
         try:
-            with procs.stop_signals_blocked():  # the workers spawn here
-                pending = {pool.submit(_run, job, u) for u in units}
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    bar.advance(queue.get())
-                for fut in finished:
-                    record(fut.result())
+            # a stop signal is acted on between the loop's steps, never inside the pool's code
+            with procs.StopRequest(deferred=True) as stop:
+                with procs.stop_signals_blocked():  # the workers spawn here
+                    pending = {pool.submit(_run, job, u) for u in units}
+                while pending:
+                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    stop.raise_if_requested()  # before the results: a stopped worker's fail
+                    while not queue.empty():
+                        bar.advance(queue.get())
+                    for fut in finished:
+                        record(fut.result())
         except BaseException:
             # stopping the workers breaks the pool, which fails the units not started (no
             # cancel(): Python 3.11's broken-pool path raises on a cancelled future)
