@@ -6,8 +6,8 @@
 - RoI head: the canonical residual of the GT in its RoI (heading folded by pi into
   [-pi/2, pi/2]) decodes (`RoIHead.decode`) to the GT yaw when the RoI points within pi/2 of
   it, and to the GT yaw + pi when the RoI points backwards: the final direction is the
-  proposal's, so the RPN's direction bin is what decides it. With the RoI direction logit
-  (`model.roi_direction`) set from its target, the decode returns the GT yaw in both cases.
+  proposal's, so the RPN's direction bin is what decides it. With the direction branch's logit
+  (`model.roi_direction`) set from its target, the box returns to the GT yaw in both cases.
 """
 
 from __future__ import annotations
@@ -117,5 +117,5 @@ def test_roi_oracle_residuals_decode_to_the_gt_yaw_or_its_flip():
         torch.testing.assert_close(decoded[:, :6], gt[:, :6], atol=1e-9, rtol=0)
         logit = (roi_direction.opposite(gt[:, 6], rois[:, 6]) - 0.5) * 20
         assert bool((logit > 0).all()) == (turn > 0) and bool((logit < 0).all()) == (turn == 0)
-        decoded = head.decode(torch.cat([reg, logit[:, None]], -1), rois)
+        decoded = roi_direction.apply(head.decode(reg, rois), logit)
         assert float(_angle_error(decoded[:, 6], gt[:, 6]).abs().max()) < 1e-9

@@ -17,8 +17,7 @@ from aydiv_cli.model.batch import (
     resize_depth,
     scale_intrinsics,
 )
-from aydiv_cli.model.projection import project_to_cameras
-from aydiv_cli.model.roi_head import sample_image_at_points
+from aydiv_cli.model.projection import project_to_cameras, sample_image_at_points
 from aydiv_cli.preset import loader
 
 

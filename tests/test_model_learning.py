@@ -1,10 +1,12 @@
 """Learning: on two synth-tiny frames the total loss falls at least fivefold and the predicted
-boxes then match the GT boxes (3D IoU > 0.5, same class), for the LiDAR-only and the full
+boxes then match the GT boxes (3D IoU > 0.5, same class) with their headings (mean APH
+weight > 0.95), for the LiDAR-only and the full
 AYDIV model (GCFAT + SFFA + VGA). The default run takes a short fixed number of steps; the
 slow tests use the issue's CPU budget of about two minutes (CPU time of this process)."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
@@ -57,27 +59,36 @@ def overfit(frames, overrides, steps: int, cpu_budget_s: float | None = None):
     return losses, preds, batch, cpu
 
 
-def best_ious(preds, batch) -> torch.Tensor:
-    """Per GT box, the best 3D IoU of a prediction with the same label."""
-    out = []
+def best_matches(preds, batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per GT box, the best 3D IoU of a prediction with the same label, and that prediction's
+    heading weight 1 - |yaw error| / pi (Waymo's APH weight: 0 for a box pointing backwards)."""
+    ious, weights = [], []
     for i, p in enumerate(preds):
         keep = batch.gt_labels[i] >= 0
         gt, gl = batch.gt_boxes[i][keep].double(), batch.gt_labels[i][keep]
         if len(p["boxes"]) == 0:
-            out.append(torch.zeros(len(gt), dtype=torch.float64))
+            ious.append(torch.zeros(len(gt), dtype=torch.float64))
+            weights.append(torch.zeros(len(gt), dtype=torch.float64))
             continue
         iou = iou3d(gt, p["boxes"].double())
         iou = torch.where(gl[:, None] == p["labels"][None], iou, torch.zeros_like(iou))
-        out.append(iou.max(1).values)
-    return torch.cat(out)
+        best = iou.max(1)
+        err = torch.remainder(
+            p["boxes"][best.indices, 6].double() - gt[:, 6] + math.pi, 2 * math.pi
+        )
+        ious.append(best.values)
+        weights.append(1 - (err - math.pi).abs() / math.pi)
+    return torch.cat(ious), torch.cat(weights)
 
 
 def check(losses, preds, batch, min_iou: float):
     fall = losses[0] / (sum(losses[-5:]) / 5)
     assert fall >= 5, f"loss fell only {fall:.1f}x ({losses[0]:.3f} -> {losses[-1]:.3f})"
-    ious = best_ious(preds, batch)
+    ious, heading = best_matches(preds, batch)
     assert len(ious) == 12  # 6 + 6 labelled boxes: cars, pedestrians, cyclists
     assert float(ious.min()) > min_iou, f"best IoU per GT box: {ious.numpy().round(2)}"
+    # APH / AP of these matches: headings fitted too, none pointing backwards
+    assert float(heading.mean()) > 0.95, f"heading weights: {heading.numpy().round(2)}"
     return fall, ious
 
 

@@ -22,6 +22,7 @@ from aydiv_cli.model.backbone3d import SparseBackbone3D
 from aydiv_cli.model.bev import BEVBackbone
 from aydiv_cli.model.config import ModelConfig
 from aydiv_cli.model.detector import Detector
+from aydiv_cli.model.roi_direction import PointDirection
 from aydiv_cli.model.roi_head import RoIHead
 from aydiv_cli.model.rpn import RPNHead
 
@@ -116,6 +117,13 @@ def build_model(cfg: ModelConfig, classes: list[str]) -> Detector:
         image_stride=ib.stride if ib is not None else 1,
         bn_momentum=cfg.bn_momentum,
     )
+    direction = None
+    if cfg.roi_head.direction.enabled:
+        r = vx.point_range
+        reach = max(abs(v) for v in (r[0], r[1], r[3], r[4]))
+        dc = cfg.roi_head.direction
+        colour = dc.colour and ib is not None
+        direction = PointDirection(len(vx.point_features) - 3, dc, reach, colour)
     return Detector(
         cfg,
         classes,
@@ -126,4 +134,5 @@ def build_model(cfg: ModelConfig, classes: list[str]) -> Detector:
         bev=bev,
         rpn=rpn,
         roi_head=roi_head,
+        direction=direction,
     )

@@ -210,7 +210,28 @@ class RCNNLossWeights(_Section):
     cls: float = 1.0
     reg: float = 1.0
     corner: float = 1.0
-    dir: float = Field(1.0, description="the RoI direction logit's BCE (roi_head.direction)")
+    dir: float = Field(1.0, description="the RoI direction branch's BCE (roi_head.direction)")
+
+
+class RoIDirectionConfig(_Section):
+    """The RoI direction branch (`model.roi_direction`): a PointNet over the raw points in each
+    RoI says whether the object points opposite to it; off: the RPN's direction bin alone
+    decides front from back (Voxel R-CNN, the paper)."""
+
+    enabled: bool = True
+    flip: float = Field(0.5, ge=0, le=1, description="share of its training RoIs turned by pi")
+    samples: int = Field(64, gt=0, description="most points read per RoI")
+    scale: float = Field(1.2, ge=1, description="RoI length and width enlarged by")
+    margin: tuple[float, float, float] = Field(
+        (0.3, 0.3, 0.2), description="metres added to each enlarged half-extent (x, y, z)"
+    )
+    colour: bool = Field(
+        False,
+        description="models with cameras: each point also carries the camera's colour where "
+        "it projects (head and tail lamps, faces)",
+    )
+    point_mlp: list[int] = Field(default_factory=lambda: [32, 64], min_length=1)
+    fc: list[int] = Field(default_factory=lambda: [64])
 
 
 class RoIHeadConfig(_Section):
@@ -231,15 +252,19 @@ class RoIHeadConfig(_Section):
     sampler: RoISamplerConfig = Field(default_factory=RoISamplerConfig)
     loss_weights: RCNNLossWeights = Field(default_factory=RCNNLossWeights)
     smooth_l1_beta: float = Field(1.0 / 9.0, gt=0)
-    direction: bool = Field(
-        False,
-        description="a direction logit per RoI (the GT points opposite to the RoI; the box is "
-        "turned by pi where it is > 0), trained on RoIs turned by pi at random "
-        "(model.roi_direction); false: the RPN's direction bin alone decides the heading",
-    )
-    direction_flip: float = Field(
-        0.5, ge=0, le=1, description="share of training RoIs turned by pi (direction only)"
-    )
+    direction: RoIDirectionConfig = Field(default_factory=RoIDirectionConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _direction_as_bool(cls, data):
+        """`direction: true|false` (and `direction_flip`), as runs saved it before the branch."""
+        if isinstance(data, dict) and isinstance(data.get("direction"), bool):
+            data = dict(data)
+            data["direction"] = {
+                "enabled": data["direction"], "flip": data.pop("direction_flip", 0.5)
+            }  # fmt: skip
+        return data
+
     score_thresh: float = Field(0.1, ge=0, le=1, description="drop detections below")
     nms_iou: float = Field(0.1, gt=0, le=1, description="final rotated NMS after refinement")
     nms_per_class: bool = Field(False, description="Voxel R-CNN: class-agnostic final NMS")

@@ -14,6 +14,7 @@ Parts and what each reports to the next (OpenPCDet's module topology):
     BEVBackbone                   out_channels, stride               -> RPN
     RPNHead                       proposals (B, K, 7) + class labels -> RoI head
     RoIHead (+ roi_fusion stage)  lidar / image grid channels        -> roi_fusion(out_channels)
+    PointDirection (optional)     front from back of each RoI from its raw points (roi_direction)
 
 Reading chosen for `fusion_to_bev` (default on): AYDIV's SFFA output is described as the
 fused voxel representation that the rest of the detector consumes, and the VGA then uses
@@ -31,6 +32,7 @@ from torch import nn
 
 from aydiv_cli.contracts.fusion import Fusion
 from aydiv_cli.contracts.image_backbone import ImageBackbone
+from aydiv_cli.model import roi_direction
 from aydiv_cli.model.backbone3d import SparseBackbone3D
 from aydiv_cli.model.batch import Batch
 from aydiv_cli.model.bev import BEVBackbone
@@ -60,6 +62,7 @@ class Detector(nn.Module):
         bev: BEVBackbone,
         rpn: RPNHead,
         roi_head: RoIHead,
+        direction: roi_direction.PointDirection | None = None,
     ):
         super().__init__()
         self.cfg = cfg
@@ -71,6 +74,7 @@ class Detector(nn.Module):
         self.bev = bev
         self.rpn = rpn
         self.roi_head = roi_head
+        self.direction = direction
 
         # one BatchNorm momentum for every part, the stages' modules included
         for mod in self.modules():
@@ -96,6 +100,7 @@ class Detector(nn.Module):
             "roi_fc": nn.ModuleList(
                 [self.roi_head.shared_fc, self.roi_head.cls_layers, self.roi_head.reg_layers]
             ),
+            "roi_direction": self.direction,
         }
 
     def parameter_counts(self) -> dict[str, int]:
@@ -203,8 +208,18 @@ class Detector(nn.Module):
             targets["rois"], feats["levels"], feats["sffa"], feats["image"], batch.cameras
         )
         rcnn_losses, rcnn_stats = self.roi_head.loss(cls, reg, targets)
-        losses = {**rpn_losses, **rcnn_losses}
+        losses = {**rpn_losses, **rcnn_losses, "rcnn_dir": cls.sum() * 0}
         stats = {**rpn_stats, **rcnn_stats}
+        if self.direction is not None:
+            fg = targets["reg_valid"]
+            sample = fg.nonzero(as_tuple=True)[0]
+            if sample.numel() >= 2:  # the branch's batch norm needs two RoIs
+                cfg = self.cfg.roi_head
+                rois = roi_direction.turn_some(targets["rois"][fg], cfg.direction.flip)
+                logit = self.direction(rois, sample, batch.points, _sensor(batch), batch.cameras)
+                args = (logit, targets["gt"][fg][:, 6], rois[:, 6], torch.ones_like(sample).bool())
+                losses["rcnn_dir"] = roi_direction.loss(*args) * cfg.loss_weights.dir
+                stats["rcnn_dir_acc"] = roi_direction.accuracy(*args)
         if "gates" in extras:
             stats["vga_gate_lidar"] = extras["gates"][..., 0].mean()
             stats["vga_gate_image"] = extras["gates"][..., 1].mean()
@@ -221,4 +236,18 @@ class Detector(nn.Module):
         cls, reg, _ = self.roi_head(
             proposals["rois"], feats["levels"], feats["sffa"], feats["image"], batch.cameras
         )
-        return self.roi_head.postprocess(cls, reg, proposals)
+        direction = None
+        if self.direction is not None:
+            valid = proposals["valid"]
+            sample = valid.nonzero(as_tuple=True)[0]
+            direction = cls.new_zeros(valid.shape)
+            rois = proposals["rois"][valid]
+            logit = self.direction(rois, sample, batch.points, _sensor(batch), batch.cameras)
+            direction[valid] = logit.to(direction.dtype)
+        return self.roi_head.postprocess(cls, reg, proposals, direction)
+
+
+def _sensor(batch: Batch) -> torch.Tensor:
+    """(B, 3) the ego origin (where the LiDAR looks from, to the branch's accuracy) in each
+    sample's augmented frame."""
+    return batch.T_aug_from_ego[:, :3, 3].to(batch.points.dtype)

@@ -159,3 +159,20 @@ def mean_over_cameras(samples: torch.Tensor, visible: torch.Tensor) -> torch.Ten
     w = visible.to(samples.dtype)
     total = (samples * w[:, :, None, None]).sum(1)
     return total / w.sum(1).clamp(min=1)[:, None, None]
+
+
+def sample_image_at_points(
+    xyz: torch.Tensor,
+    batch: torch.Tensor,
+    image_features: torch.Tensor,
+    cameras: CameraBatch,
+    stride: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Bilinear image features (P, Ci) at the projections of points (P, 3) (augmented ego frame
+    of sample `batch` (P,)), averaged over the cameras that see each point; visible (P,).
+
+    Geometry and sampling as SFFA's (the functions above).
+    """
+    uv, _, visible = project_to_cameras(xyz, batch, cameras)
+    feats = sample_image_features(image_features, uv, visible, batch, stride)  # (P, C, 1, Ci)
+    return mean_over_cameras(feats, visible)[:, 0], visible.any(1)

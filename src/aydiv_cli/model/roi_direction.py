@@ -1,23 +1,25 @@
-"""The RoI head's direction logit: does the object point opposite to its RoI?
+"""The RoI direction branch: does the object point opposite to its RoI?
 
 Voxel R-CNN folds the GT heading into [-pi/2, pi/2] of its RoI (`roi_grid.to_canonical`), so
 the refined box keeps the proposal's direction and only the RPN's direction bin (a 1x1 conv
 on the BEV map at the anchor) decides front from back. Measured on synth-tiny, that bin stays
-near a coin flip (benchmarks/results/heading-*.jsonl), although the LiDAR cue is there (the
-retro-reflective front face of vehicles and cyclists, `tests/test_heading_augment.py`).
+a coin flip, and so did a direction logit on the RoI head's pooled grid features (its BCE
+stayed at ln 2 for 16 epochs; benchmarks/results/heading-*.jsonl), although the LiDAR cue is
+there: the retro-reflective front face of vehicles and cyclists, or its absence when the
+sensor sees the back.
 
-The RoI head sees the cue where it is: its grid points are laid out along the RoI's heading,
-so "which end of the box is bright" is a comparison of grid features at +x and -x. Reading
-chosen (not in the paper): the box branch gives one more output, a logit that the GT points
-opposite to the RoI (heading difference > pi/2), trained by BCE over the foreground RoIs. To
-give it both answers to learn from, a share `direction_flip` of the sampled training RoIs is
-turned by pi (same box, same IoU, the grid traversed backwards); at inference a box whose
-logit is > 0 is turned by pi after refinement.
-
-Measured (benchmarks/results/heading-synth-tiny.jsonl): trained alone on 4 frames under world
-augmentation it learns the direction in 40 steps (tests/test_heading_learning.py), but in the
-complete synth-tiny training (full model, 64 frames, default augmentation, 512 steps) its
-loss stayed at ln 2 and held-out APH / AP at 0.53: off by default (`roi_head.direction`).
+Reading chosen (not in the paper; a PointNet second stage in the manner of LiDAR R-CNN and
+PointRCNN's canonical refinement): `PointDirection` reads the raw points inside each RoI
+(`points_in_rois`: up to `samples` of them, in the RoI's canonical frame, normalised by its
+enlarged half-extent) with their point features (intensity, ...), and where the sensor is
+seen from the RoI (unit vector and range in that frame: whether a face that shows no
+retro-reflection faces the sensor). A shared per-point MLP, a max over the RoI's points and
+FC layers give one logit: the GT points opposite to the RoI (heading difference > pi/2).
+Its inputs do not pass through the detector's backbones, and it trains on its own copy of
+the foreground RoIs, a share `flip` of them turned by pi, by BCE; at inference a refined box
+whose RoI's logit is > 0 is turned by pi. On 200 held-out synth-tiny frames the branch alone
+(trained on jittered GT boxes of 1024 frames, 1500 steps) told the direction of 92% of
+vehicles and cyclists; pedestrians carry no LiDAR direction cue (53%).
 """
 
 from __future__ import annotations
@@ -26,8 +28,13 @@ import math
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from aydiv_cli.model.box_coder import wrap_angle
+from aydiv_cli.model.config import RoIDirectionConfig
+from aydiv_cli.model.points_in_rois import points_in_rois
+from aydiv_cli.model.projection import sample_image_at_points
+from aydiv_cli.model.roi_grid import points_to_canonical
 
 
 def turn_some(rois: torch.Tensor, share: float) -> torch.Tensor:
@@ -61,3 +68,66 @@ def accuracy(logit: torch.Tensor, gt_yaw, roi_yaw, fg: torch.Tensor) -> torch.Te
     """Share of foreground RoIs whose direction logit is right (a training statistic)."""
     right = ((logit > 0).to(roi_yaw.dtype) == opposite(gt_yaw, roi_yaw)) & fg
     return right.sum().float() / fg.sum().clamp(min=1).float()
+
+
+def _mlp(cin: int, channels: list[int], momentum: float) -> tuple[nn.Sequential, int]:
+    layers = []
+    for c in channels:
+        layers += [nn.Linear(cin, c, bias=False), nn.BatchNorm1d(c, momentum=momentum), nn.ReLU()]
+        cin = c
+    return nn.Sequential(*layers), cin
+
+
+class PointDirection(nn.Module):
+    """Direction logits (R,) of rois (R, 7) from their raw points (module docstring)."""
+
+    def __init__(
+        self, point_features: int, cfg: RoIDirectionConfig, range_m: float, colour: bool, bn=0.01
+    ):
+        """point_features: channels after x, y, z (intensity, ...); range_m scales the RoI's
+        distance to the sensor; colour: points carry the cameras' RGB where they project (and
+        whether any camera sees them)."""
+        super().__init__()
+        self.cfg = cfg
+        self.range_m = range_m
+        self.colour = colour
+        cin = 3 + point_features + 3 + 4 * colour
+        self.point_mlp, self.point_channels = _mlp(cin, cfg.point_mlp, bn)
+        fc, c = _mlp(self.point_channels + 3, cfg.fc, bn)
+        self.head = nn.Sequential(fc, nn.Linear(c, 1))
+        self._eval_generator = torch.Generator().manual_seed(0)
+
+    def view(self, rois: torch.Tensor, sensor: torch.Tensor) -> torch.Tensor:
+        """(R, 3): the unit vector to the sensor in each RoI's frame (x, y) and its range."""
+        v = points_to_canonical(sensor, rois)[:, :2]
+        r = v.norm(dim=-1, keepdim=True).clamp(min=1e-3)
+        return torch.cat([v / r, r / self.range_m], -1)
+
+    def forward(self, rois, roi_sample, points, sensor_of_sample, cameras=None) -> torch.Tensor:
+        """rois (R, 7) of samples roi_sample (R,); points (P, 1 + 3 + F) with the sample index
+        first; sensor_of_sample (B, 3), the sensor in each sample's (augmented) frame;
+        cameras (a `CameraBatch`) when `colour`. In training R must be >= 2 (batch norm)."""
+        cfg = self.cfg
+        gen = None if self.training else self._eval_generator.manual_seed(0)
+        pairs = points_in_rois(
+            rois, roi_sample, points, cfg.samples, cfg.scale, cfg.margin, generator=gen
+        )
+        view = self.view(rois, sensor_of_sample[roi_sample].to(rois.dtype)).to(points.dtype)
+        pooled = points.new_zeros(rois.shape[0], self.point_channels)
+        if pairs.roi.numel() > int(self.training):  # batch norm needs 2 points in training
+            parts = [pairs.local.to(points.dtype), points[pairs.point, 4:], view[pairs.roi]]
+            if self.colour:
+                parts += self._colour(points[pairs.point, 1:4], roi_sample[pairs.roi], cameras)
+            feats = torch.cat(parts, -1)
+            h = self.point_mlp(feats).to(pooled.dtype)  # autocast: reduced dtype
+            index = pairs.roi[:, None].expand(-1, h.shape[1])
+            pooled = pooled.scatter_reduce(0, index, h, "amax")  # ReLU features: 0 = no point
+        return self.head(torch.cat([pooled, view], -1))[:, 0]
+
+    @staticmethod
+    def _colour(xyz, sample, cameras) -> list[torch.Tensor]:
+        """[(Q, 3) the normalised input image's RGB at each point, (Q, 1) seen by a camera]."""
+        if cameras is None:
+            raise ValueError("the direction branch reads colour but the batch has no cameras")
+        rgb, seen = sample_image_at_points(xyz, sample, cameras.images, cameras, 1)
+        return [rgb.to(xyz.dtype), seen[:, None].to(xyz.dtype)]

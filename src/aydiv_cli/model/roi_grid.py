@@ -24,19 +24,25 @@ def grid_points(rois: torch.Tensor, g: int) -> torch.Tensor:
     return torch.stack([x, y, local[..., 2]], -1) + rois[:, None, :3]
 
 
+def points_to_canonical(xyz: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
+    """Points (..., 3) in their RoI's frame (centre at 0, RoI heading along +x)."""
+    d = xyz - rois[..., :3]
+    c, s = torch.cos(rois[..., 6]), torch.sin(rois[..., 6])
+    x = d[..., 0] * c + d[..., 1] * s
+    y = -d[..., 0] * s + d[..., 1] * c
+    return torch.stack([x, y, d[..., 2]], -1)
+
+
 def to_canonical(boxes: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
     """Boxes (..., 7) in their RoI's frame (centre at 0, RoI heading along +x); the heading is
     flipped by pi when more than pi/2 off, then clamped to [-pi/2, pi/2] (OpenPCDet)."""
-    d = boxes[..., :3] - rois[..., :3]
+    centre = points_to_canonical(boxes[..., :3], rois)
     ry = rois[..., 6]
-    c, s = torch.cos(ry), torch.sin(ry)
-    x = d[..., 0] * c + d[..., 1] * s
-    y = -d[..., 0] * s + d[..., 1] * c
     h = torch.remainder(boxes[..., 6] - ry, 2 * math.pi)
     opposite = (h > math.pi / 2) & (h < 1.5 * math.pi)
     h = torch.where(opposite, torch.remainder(h + math.pi, 2 * math.pi), h)
     h = torch.where(h > math.pi, h - 2 * math.pi, h).clamp(-math.pi / 2, math.pi / 2)
-    return torch.cat([torch.stack([x, y, d[..., 2]], -1), boxes[..., 3:6], h[..., None]], -1)
+    return torch.cat([centre, boxes[..., 3:6], h[..., None]], -1)
 
 
 def from_canonical(local: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:

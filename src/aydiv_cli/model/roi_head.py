@@ -20,8 +20,8 @@ fill the ratio), background drawn with replacement when short.
 Confidence: BCE to clamp((IoU - 0.25) / 0.5, 0, 1) of the RoI with its GT (Voxel R-CNN's
 `roi_iou` target; the paper's "IoU-guided" score). Box: residuals of the GT in the RoI's
 canonical frame (heading flipped into [-pi/2, pi/2]), smooth-L1, plus the corner loss of the
-decoded box, both over foreground RoIs with IoU >= fg_thresh. With `direction` (off by default) the
-box branch gives one more output, the direction logit of `model.roi_direction`.
+decoded box, both over foreground RoIs with IoU >= fg_thresh. Front from back: the RoI's
+direction (the RPN's bin), or the direction branch of `model.roi_direction` where it runs.
 """
 
 from __future__ import annotations
@@ -30,37 +30,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from aydiv_cli.contracts.cameras import CameraBatch
 from aydiv_cli.contracts.roi_fusion import RoIFusion, RoIFusionStage
 from aydiv_cli.geometry import batched_rotated_nms, iou3d, rotated_nms
 from aydiv_cli.model import box_coder, roi_direction
 from aydiv_cli.model.config import RoIHeadConfig
 from aydiv_cli.model.losses import corner_loss, smooth_l1
 from aydiv_cli.model.precision import float32_region
-from aydiv_cli.model.projection import (
-    mean_over_cameras,
-    project_to_cameras,
-    sample_image_features,
-)
+from aydiv_cli.model.projection import sample_image_at_points
 from aydiv_cli.model.roi_grid import from_canonical, grid_points, to_canonical
 from aydiv_cli.model.voxel_query import VoxelQueryPool
-
-
-def sample_image_at_points(
-    xyz: torch.Tensor,
-    batch: torch.Tensor,
-    image_features: torch.Tensor,
-    cameras: CameraBatch,
-    stride: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Bilinear image features (P, Ci) at the projections of points (P, 3) (augmented ego frame
-    of sample `batch` (P,)), averaged over the cameras that see each point; visible (P,).
-
-    Geometry and sampling are the shared `model.projection` functions (the same as SFFA's).
-    """
-    uv, _, visible = project_to_cameras(xyz, batch, cameras)
-    feats = sample_image_features(image_features, uv, visible, batch, stride)  # (P, C, 1, Ci)
-    return mean_over_cameras(feats, visible)[:, 0], visible.any(1)
 
 
 class RoIHead(nn.Module):
@@ -113,7 +91,7 @@ class RoIHead(nn.Module):
             cin = c
         self.shared_fc = nn.Sequential(*shared)
         self.cls_layers = self._branch(cin, cfg.cls_fc, 1, m)
-        self.reg_layers = self._branch(cin, cfg.reg_fc, 7 + int(cfg.direction), m)
+        self.reg_layers = self._branch(cin, cfg.reg_fc, 7, m)
         nn.init.normal_(self.reg_layers[-1].weight, mean=0.0, std=0.001)
         nn.init.zeros_(self.reg_layers[-1].bias)
 
@@ -180,8 +158,6 @@ class RoIHead(nn.Module):
             out["gt"].append(gt_of[sel])
             out["iou"].append(max_iou[sel])
         res = {k: torch.stack(v) for k, v in out.items()}
-        if self.cfg.direction:
-            res["rois"] = roi_direction.turn_some(res["rois"], self.cfg.direction_flip)
         iou = res["iou"]
         res["reg_valid"] = iou >= sc.fg_thresh
         lo, hi = sc.cls_bg_thresh, sc.cls_fg_thresh
@@ -228,7 +204,7 @@ class RoIHead(nn.Module):
         return self.roi_fusion(lidar, image)
 
     def forward(self, rois, levels, image_level=None, image_features=None, cameras=None):
-        """rois (B, K, 7) -> cls logits (B, K), box residuals (B, K, 7 + direction), extras."""
+        """rois (B, K, 7) -> cls logits (B, K), box residuals (B, K, 7), extras."""
         b, k = rois.shape[:2]
         fused, extras = self.pooled_features(rois, levels, image_level, image_features, cameras)
         x = self.shared_fc(fused.reshape(fused.shape[0], -1))
@@ -237,14 +213,13 @@ class RoIHead(nn.Module):
         return cls, reg, extras
 
     def decode(self, reg: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
-        """Refined boxes (..., 7) from residuals w.r.t. each RoI's canonical frame (and
-        turned by pi where a direction logit, reg's 8th channel, says so)."""
+        """Refined boxes (..., 7) from residuals w.r.t. each RoI's canonical frame."""
         local_anchor = torch.cat([torch.zeros_like(rois[..., :3]), rois[..., 3:6],
                                   torch.zeros_like(rois[..., 6:])], -1)  # fmt: skip
         local = box_coder.decode(reg[..., :7], local_anchor)
         boxes = from_canonical(local, rois)
         boxes = torch.cat([boxes[..., :6], box_coder.wrap_angle(boxes[..., 6:])], -1)
-        return roi_direction.apply(boxes, reg[..., 7]) if reg.shape[-1] > 7 else boxes
+        return boxes
 
     @float32_region
     def loss(self, cls, reg, targets):
@@ -258,7 +233,7 @@ class RoIHead(nn.Module):
                                   torch.zeros_like(rois[..., 6:])], -1)  # fmt: skip
         reg_t = box_coder.encode(local_gt, local_anchor)
         reg_t = torch.where(fg[..., None], reg_t, torch.zeros_like(reg_t))
-        reg_loss = smooth_l1(reg[..., :7], reg_t, cfg.smooth_l1_beta).sum(-1)
+        reg_loss = smooth_l1(reg, reg_t, cfg.smooth_l1_beta).sum(-1)
         reg_loss = (reg_loss * fg).sum() / n_fg
         if fg.any():
             pred_boxes = self.decode(reg[fg], rois[fg])
@@ -270,21 +245,19 @@ class RoIHead(nn.Module):
             "rcnn_cls": cls_loss * w.cls,
             "rcnn_reg": reg_loss * w.reg,
             "rcnn_corner": corner * w.corner,
-            "rcnn_dir": reg.sum() * 0,
         }
         stats = {"rcnn_fg": fg.sum().float() / fg.shape[0], "rcnn_iou": targets["iou"].mean()}
-        if cfg.direction:
-            args = (reg[..., 7], gt[..., 6], rois[..., 6], fg)
-            losses["rcnn_dir"] = roi_direction.loss(*args) * w.dir
-            stats["rcnn_dir_acc"] = roi_direction.accuracy(*args)
         return losses, stats
 
     @torch.no_grad()
     @float32_region
-    def postprocess(self, cls, reg, proposals) -> list[dict[str, torch.Tensor]]:
-        """Per frame: refined boxes, labels, scores after the score threshold and final NMS."""
+    def postprocess(self, cls, reg, proposals, direction=None) -> list[dict[str, torch.Tensor]]:
+        """Per frame: refined boxes, labels, scores after the score threshold and final NMS;
+        boxes turned by pi where the direction logits (B, K), when given, are > 0."""
         cfg = self.cfg
         boxes = self.decode(reg, proposals["rois"])
+        if direction is not None:
+            boxes = roi_direction.apply(boxes, direction)
         scores = torch.sigmoid(cls)
         out = []
         for i in range(boxes.shape[0]):
