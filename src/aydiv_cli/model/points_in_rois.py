@@ -12,7 +12,7 @@ smallest key.
 Candidates without a (RoI x point) product: the points of a sample are sorted by column of
 width c (c = the largest RoI's circumscribed diameter) and by y within a column, so every RoI
 reads two runs of the sorted points (the columns its circle touches, within +-radius in y),
-found by binary search; the candidates are padded to the longest run and tested exactly. The
+found by binary search, and tests exactly only those, as one flat list (no padding). The
 Python loop runs over samples only.
 """
 
@@ -40,13 +40,13 @@ def _half_extent(rois: torch.Tensor, scale: float, margin) -> torch.Tensor:
     return rois[:, 3:6] / 2 * s + m
 
 
-def _candidates(xy: torch.Tensor, centres: torch.Tensor, radius: torch.Tensor):
-    """Indices (R, 2L) into xy (n, 2) (-1 = padding) of the points in the two column runs of
-    each circle (centres (R, 2), radius (R,)); a superset of the points in each circle."""
+def _runs(xy: torch.Tensor, centres: torch.Tensor, radius: torch.Tensor):
+    """The candidates of circles (centres (R, 2), radius (R,)) among points xy (n, 2), flat:
+    (owner (T,), index (T,) into xy), the points of the two column runs each circle touches
+    (a superset of the points in it)."""
     width = float(2 * radius.max().clamp(min=1e-3))
     xy = xy.double()
-    col = torch.floor(xy[:, 0] / width)
-    key = col * _COLUMN + xy[:, 1]
+    key = torch.floor(xy[:, 0] / width) * _COLUMN + xy[:, 1]
     key, order = torch.sort(key)
     c = centres.double()
     first = torch.floor((c[:, 0] - radius) / width)
@@ -54,12 +54,12 @@ def _candidates(xy: torch.Tensor, centres: torch.Tensor, radius: torch.Tensor):
     for k in (first, first + 1):  # a circle of diameter <= width touches at most two columns
         lo.append(torch.searchsorted(key, k * _COLUMN + c[:, 1] - radius))
         hi.append(torch.searchsorted(key, k * _COLUMN + c[:, 1] + radius, right=True))
-    lo, hi = torch.stack(lo, 1), torch.stack(hi, 1)  # (R, 2)
-    length = int((hi - lo).max()) if lo.numel() else 0
-    idx = lo[..., None] + torch.arange(length, device=xy.device)  # (R, 2, L)
-    ok = idx < hi[..., None]
-    picked = order[idx.clamp(max=max(len(order) - 1, 0))]
-    return torch.where(ok, picked, torch.full_like(picked, -1)).flatten(1)
+    lo, hi = torch.stack(lo, 1).flatten(), torch.stack(hi, 1).flatten()  # (2R,)
+    length = hi - lo
+    run = torch.repeat_interleave(torch.arange(len(lo), device=xy.device), length)
+    start = torch.cumsum(length, 0) - length
+    pos = lo[run] + torch.arange(len(run), device=xy.device) - start[run]
+    return run // 2, order[pos]
 
 
 def points_in_rois(
@@ -84,16 +84,17 @@ def points_in_rois(
         if pidx.numel() == 0:
             continue
         xyz = points[pidx, 1:4].to(rois.dtype)
-        cand = _candidates(xyz[:, :2], rois[ridx, :2], radius[ridx])  # (r, m) local indices
-        local = points_to_canonical(xyz[cand.clamp(min=0)], rois[ridx, None])
-        inside = (local.abs() < half[ridx, None]).all(-1) & (cand >= 0)
+        owner, cand = _runs(xyz[:, :2], rois[ridx, :2], radius[ridx])
+        local = points_to_canonical(xyz[cand], rois[ridx[owner]])
+        inside = (local.abs() < half[ridx[owner]]).all(-1)
+        owner, cand = owner[inside], cand[inside]
         draw = torch.rand(pidx.numel(), generator=generator, device="cpu").to(dev)
-        rank = torch.where(inside, draw[cand.clamp(min=0)], torch.full_like(local[..., 0], 2.0))
-        k = min(samples, rank.shape[1])
-        best, pos = torch.topk(rank, k, dim=1, largest=False)
-        rr, jj = (best < 2).nonzero(as_tuple=True)
-        out_roi.append(ridx[rr])
-        out_point.append(pidx[cand[rr, pos[rr, jj]]])
+        order = torch.argsort(owner.double() * 2 + draw[cand].double())  # by RoI, then key
+        owner, cand = owner[order], cand[order]
+        rank = torch.arange(len(owner), device=dev) - torch.searchsorted(owner, owner)
+        keep = rank < samples
+        out_roi.append(ridx[owner[keep]])
+        out_point.append(pidx[cand[keep]])
     if not out_roi:
         empty = torch.zeros(0, dtype=torch.long, device=dev)
         return RoIPoints(empty, empty, rois.new_zeros(0, 3))
