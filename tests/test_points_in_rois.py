@@ -58,9 +58,7 @@ def test_pairs_are_the_points_inside_each_roi_and_capped_at_random():
     got = [set(full.point[full.roi == r].tolist()) for r in range(len(rois))]
     assert got == ref and sum(map(len, ref)) > 500
     assert float(full.local.abs().max()) < 1
-    capped = points_in_rois(
-        rois, roi_sample, points, 16, 1.2, margin, torch.Generator().manual_seed(3)
-    )
+    capped = points_in_rois(rois, roi_sample, points, 16, 1.2, margin, seed=3)
     counts = torch.bincount(capped.roi, minlength=len(rois))
     assert counts.tolist() == [min(16, len(s)) for s in ref]
     assert all(

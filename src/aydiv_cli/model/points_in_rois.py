@@ -6,8 +6,10 @@
 
 A point is inside when |local| < half-extent * scale + margin per axis (scale on length and
 width only). Each RoI keeps a uniform random sample of at most `samples` of its points: each
-point of a sample draws one random key (`generator`), and a RoI keeps its `samples` points of
-smallest key.
+point of a sample draws one random key, and a RoI keeps its `samples` points of smallest key.
+The keys come from torch's global generator (training), or with `seed` from a generator
+seeded afresh for every sample, so that what a RoI reads depends on its own frame alone, not
+on the batch it came in (inference: the same boxes at any batch size).
 
 Candidates without a (RoI x point) product: the points of a sample are sorted by column of
 width c (c = the largest RoI's circumscribed diameter) and by y within a column, so every RoI
@@ -69,7 +71,7 @@ def points_in_rois(
     samples: int,
     scale: float,
     margin,
-    generator: torch.Generator | None = None,
+    seed: int | None = None,
 ) -> RoIPoints:
     """rois (R, 7) of samples roi_sample (R,); points (P, 1 + F), column 0 the sample index,
     then x, y, z. See the module docstring."""
@@ -88,7 +90,8 @@ def points_in_rois(
         local = points_to_canonical(xyz[cand], rois[ridx[owner]])
         inside = (local.abs() < half[ridx[owner]]).all(-1)
         owner, cand = owner[inside], cand[inside]
-        draw = torch.rand(pidx.numel(), generator=generator, device="cpu").to(dev)
+        gen = None if seed is None else torch.Generator().manual_seed(seed)
+        draw = torch.rand(pidx.numel(), generator=gen).to(dev)
         order = torch.argsort(owner.double() * 2 + draw[cand].double())  # by RoI, then key
         owner, cand = owner[order], cand[order]
         rank = torch.arange(len(owner), device=dev) - torch.searchsorted(owner, owner)

@@ -95,7 +95,6 @@ class PointDirection(nn.Module):
         self.point_mlp, self.point_channels = _mlp(cin, cfg.point_mlp, bn)
         fc, c = _mlp(self.point_channels + 3, cfg.fc, bn)
         self.head = nn.Sequential(fc, nn.Linear(c, 1))
-        self._eval_generator = torch.Generator().manual_seed(0)
 
     def view(self, rois: torch.Tensor, sensor: torch.Tensor) -> torch.Tensor:
         """(R, 3): the unit vector to the sensor in each RoI's frame (x, y) and its range."""
@@ -108,10 +107,8 @@ class PointDirection(nn.Module):
         first; sensor_of_sample (B, 3), the sensor in each sample's (augmented) frame;
         cameras (a `CameraBatch`) when `colour`. In training R must be >= 2 (batch norm)."""
         cfg = self.cfg
-        gen = None if self.training else self._eval_generator.manual_seed(0)
-        pairs = points_in_rois(
-            rois, roi_sample, points, cfg.samples, cfg.scale, cfg.margin, generator=gen
-        )
+        seed = None if self.training else 0  # inference: independent of the batch
+        pairs = points_in_rois(rois, roi_sample, points, cfg.samples, cfg.scale, cfg.margin, seed)
         view = self.view(rois, sensor_of_sample[roi_sample].to(rois.dtype)).to(points.dtype)
         pooled = points.new_zeros(rois.shape[0], self.point_channels)
         if pairs.roi.numel() > int(self.training):  # batch norm needs 2 points in training
