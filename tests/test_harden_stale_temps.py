@@ -55,7 +55,7 @@ def test_convert_cleans_stale_temps_where_it_writes_and_nothing_else(plugin_dir,
         _touch(split / ".user.abcdefgh.txt", old),
         _touch(other / f".frames-u00.parquet.{dead}.abcdefgh.tmp", old),
     ]
-    (split / f".x.{dead}.abcdefgh.tmp").mkdir()  # a directory is never ours to remove
+    (split / f".x.{dead}.abcdefgh.tmp").mkdir()  # a folder newer than the run is kept
     link = split / f".link.{dead}.abcdefgh.tmp"  # nor a link (to a file of the user's)
     os.symlink(kept[5], link)
     os.utime(link, (old, old), follow_symlinks=False)

@@ -1,16 +1,19 @@
-"""The atomic writer's temporary names, and cleaning those that killed runs left behind.
+"""The one temporary-name convention of aydiv's writers, and cleaning what killed runs left.
 
-`atomic.atomic_path` writes `DIR/.NAME.PID-HOST.XXXXXXXX.tmp` (PID the writer's, HOST six
-hex digits of its machine's name, XXXXXXXX eight random hex digits) and renames
-it onto `DIR/NAME`; a run killed by SIGKILL, the OOM killer or a power cut leaves it
-behind. The first time a process writes into a directory, `clean_once` removes there every
-file that (1) matches that pattern (or the older one without PID-HOST,
-`.NAME.XXXXXXXX.tmp`), (2) was last modified before this process started, (3) was written
-on this machine (another machine sharing the file system cleans its own: its clock and its
-processes are not ours to judge) and (4) whose PID is no running process. Nothing else is
-touched: not other names, not directories or links, not a file another process may still
-be writing. Worker processes do not clean (`disable()`): their parent cleans the
-directories it writes to.
+`temp_path` names `DIR/.NAME.PID-HOST.XXXXXXXX.tmp` (PID the writer's, HOST six hex digits
+of its machine's name, XXXXXXXX eight random hex digits): the atomic writer's temporary
+file (`atomic.atomic_path`, renamed onto `DIR/NAME`), and the other writers' too, e.g. the
+ground-truth database's folder (`data.gtdb`) and the run log's rewrite (`train.logging`).
+A run killed by SIGKILL, the OOM killer or a power cut leaves it behind. The first time a
+process writes into a directory, `clean_once` removes there every entry that (1) matches
+that pattern (a file also the older one without PID-HOST, `.NAME.XXXXXXXX.tmp`), (2) was
+last modified before this process started, (3) was written on this machine (another
+machine sharing the file system cleans its own: its clock and its processes are not ours
+to judge) and (4) whose PID is no running process. A file is unlinked; a directory (only of
+the PID-HOST form) is removed as a tree with `shutil.rmtree`, which never follows a link
+inside it. Nothing else is touched: not other names, not links (to a file or a directory),
+not an entry another process may still be writing. Worker processes do not clean
+(`disable()`): their parent cleans the directories it writes to.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import contextlib
 import hashlib
 import os
 import re
+import shutil
 import socket
 import stat
 import threading
@@ -42,8 +46,9 @@ def prefix(target: str) -> str:
 
 
 def temp_path(directory: Path, target: str) -> Path:
-    """A fresh temporary name for `target` in `directory` (pid, host and 32 random bits:
-    only this process could have made it, so the writer may remove it on any failure)."""
+    """A fresh temporary name (file or folder) for `target` in `directory` (pid, host and 32
+    random bits: only this process could have made it, so the writer may remove it on any
+    failure)."""
     return directory / f"{prefix(target)}{os.urandom(4).hex()}{SUFFIX}"
 
 
@@ -81,7 +86,8 @@ def _running(pid: int) -> bool:
 
 
 def is_stale(path: Path, started: float = STARTED) -> bool:
-    """`path` is a temporary file of ours left by a run that is gone (see module docstring)."""
+    """`path` is a temporary file or folder of ours left by a run that is gone (see module
+    docstring); never a link."""
     m = TEMP_NAME.match(path.name)
     if m is None:
         return False
@@ -89,15 +95,25 @@ def is_stale(path: Path, started: float = STARTED) -> bool:
         st = path.lstat()
     except OSError:
         return False
-    if not stat.S_ISREG(st.st_mode) or st.st_mtime >= started:
+    folder = stat.S_ISDIR(st.st_mode)
+    if not (stat.S_ISREG(st.st_mode) or folder) or st.st_mtime >= started:
         return False
-    if m["pid"] is None:  # an older aydiv's name: age is all there is to judge
-        return True
+    if m["pid"] is None:  # an older aydiv's file name: age is all there is to judge
+        return not folder
     return m["host"] == HOST and not _running(int(m["pid"]))
 
 
+def _remove(path: Path) -> None:
+    """Unlink a file; remove a folder's tree (rmtree refuses a link, follows none inside)."""
+    if stat.S_ISDIR(path.lstat().st_mode):
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
 def clean_stale(directory: str | os.PathLike, started: float = STARTED) -> list[Path]:
-    """Remove the stale temporary files in `directory` (not below it); return them."""
+    """Remove the stale temporary files and folders in `directory` (not below it); return
+    them."""
     removed: list[Path] = []
     try:
         candidates = [p for p in Path(directory).iterdir() if p.name.endswith(SUFFIX)]
@@ -106,7 +122,7 @@ def clean_stale(directory: str | os.PathLike, started: float = STARTED) -> list[
     for p in candidates:
         if is_stale(p, started):
             with contextlib.suppress(OSError):
-                p.unlink()
+                _remove(p)
                 removed.append(p)
     return removed
 

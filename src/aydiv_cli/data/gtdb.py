@@ -11,7 +11,8 @@ Built once from the frame cache by `aydiv train` on first use (`ensure_database`
 
 Memory stays bounded: the object table is small and the points file is memory-mapped, so a
 DataLoader worker touches only the objects it pastes. The folder is written under a
-temporary name and renamed into place; a database whose identity no longer matches its split
+temporary name (`stale_temps.temp_path`, so that the next build cleans the folder of one that
+was killed) and renamed into place; a database whose identity no longer matches its split
 (the split was converted again) is rebuilt.
 """
 
@@ -35,6 +36,7 @@ from aydiv_cli.cache import FrameCache
 from aydiv_cli.errors import DataError
 from aydiv_cli.frames import BOX_PARAMS
 from aydiv_cli.geometry.boxes import points_in_boxes_index
+from aydiv_cli.stale_temps import clean_once, temp_path
 
 DB_VERSION = 1
 
@@ -142,8 +144,8 @@ def ensure_database(cache: FrameCache, out=None) -> GTDatabase:
 def build_database(cache: FrameCache, path: Path, identity: str, out=None) -> None:
     """Extract every labelled object's points (vectorised per frame) into `path`, atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    clean_once(path.parent)  # the folders of builds killed before they were renamed
+    tmp = temp_path(path.parent, path.name)
     tmp.mkdir()
     rows: dict[str, list] = {k: [] for k in ("frame_id", "label", "category", "difficulty")}
     params, counts = [], []
@@ -216,7 +218,7 @@ def _swap_in(tmp: Path, path: Path) -> None:
     """Rename the finished folder into place (a stale one is moved aside and removed)."""
     old = None
     if path.exists():
-        old = path.parent / f".{path.name}.old-{os.getpid()}"
+        old = temp_path(path.parent, path.name)
         os.replace(path, old)
     try:
         os.replace(tmp, path)

@@ -3,23 +3,27 @@ is installed (`pip install aydiv[tensorboard]`), TensorBoard event files under `
 
 Line kinds: `step` (window means of every loss term, lr, gradient norm, frames/s), `epoch`,
 `val` (summary, per-class figures, best so far), `event` (start, resume, skip, stop). Only rank 0
-writes. On resume the JSONL lines after the checkpoint's step are dropped first, so the log
-reads as one uninterrupted run; TensorBoard is told to purge them too (`purge_step`).
+writes. On resume the JSONL lines after the checkpoint's step are dropped first (an atomic
+rewrite, under `stale_temps`'s temporary name), so the log reads as one uninterrupted run;
+TensorBoard is told to purge them too (`purge_step`).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
+
+from aydiv_cli.atomic import write_text
+from aydiv_cli.stale_temps import clean_once
 
 
 class RunLog:
     def __init__(self, path: Path, tb_dir: Path | None, resume_step: int | None):
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
+        clean_once(path.parent)  # temporaries of killed runs (the resume's rewrite is atomic)
         if resume_step is None:
             path.write_text("")
         else:
@@ -46,9 +50,7 @@ class RunLog:
             if rec.get("global_step", 0) > step:
                 continue
             kept.append(line)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text("".join(k + "\n" for k in kept))
-        os.replace(tmp, self.path)
+        write_text(self.path, "".join(k + "\n" for k in kept))
 
     def write(self, kind: str, **fields: Any) -> dict:
         rec = {"kind": kind, "time": round(time.time(), 3), **fields}
