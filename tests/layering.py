@@ -34,6 +34,7 @@ LAYERS: list[tuple[str, list[str]]] = [
             "aydiv_cli.safe_names",
             "aydiv_cli.cpu",
             "aydiv_cli.depth_colours",
+            "aydiv_cli.png",
         ],
     ),
     ("frames and stage specs", ["aydiv_cli.frames", "aydiv_cli.config"]),

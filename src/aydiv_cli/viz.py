@@ -20,18 +20,17 @@ the picture. Boxes are in the ego frame. Drawing loops only over classes and tex
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from aydiv_cli.atomic import write_bytes
 from aydiv_cli.depth_colours import colour_bar, depth_bgr
 from aydiv_cli.frames import CameraImage
 from aydiv_cli.geometry.boxes import bev_corners, box_corners
 from aydiv_cli.geometry.camera import project_points
+from aydiv_cli.png import write_png
 from aydiv_cli.safe_names import file_stem
 
 GT_COLOUR = (60, 200, 60)  # BGR
@@ -303,13 +302,6 @@ def camera_picture(
     if points is not None:
         img = np.vstack([img, colour_bar(img.shape[1], max_depth)])
     return img
-
-
-def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    write_bytes(path, buf.tobytes())
 
 
 def write_frame_pictures(

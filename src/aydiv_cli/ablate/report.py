@@ -302,7 +302,7 @@ def chart(doc: dict, columns: Columns) -> np.ndarray:
 def write_all(out: Path, doc: dict, columns: Columns, tables) -> dict[str, Any]:
     """The four files, each written atomically; returns the document as ablation.json holds
     it (strict JSON: NaN as null)."""
-    from aydiv_cli.metrics.plots import write_png
+    from aydiv_cli.png import write_png
 
     paths = {name: out / name for name in FILES}
     doc["files"] = {k: str(v) for k, v in paths.items()}

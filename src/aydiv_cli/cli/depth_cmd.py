@@ -157,8 +157,9 @@ def _cache_pictures(loaded, cache_dir, split, stage, viz_dir, n, out, preset_ref
     from aydiv_cli.convert import ensure_split
     from aydiv_cli.depth.cache import DepthCache
     from aydiv_cli.depth.sparse import sparse_depth
-    from aydiv_cli.depth.viz import depth_picture, picture_path, write_picture
+    from aydiv_cli.depth.viz import depth_picture, picture_path
     from aydiv_cli.depthmap import decode_depth_png
+    from aydiv_cli.png import write_png
 
     frames = ensure_split(loaded, cache_dir, split, out, preset_ref)
     cache = DepthCache.open(cache_dir, loaded.preset.dataset.name, split, stage)
@@ -174,7 +175,7 @@ def _cache_pictures(loaded, cache_dir, split, stage, viz_dir, n, out, preset_ref
             pic = depth_picture(
                 cam.decode(), sparse_depth(frame.points, cam), dense, gt, max_depth, stage.name
             )
-            write_picture(picture_path(viz_dir, frame.frame_id, cam.name, stage.name), pic)
+            write_png(picture_path(viz_dir, frame.frame_id, cam.name, stage.name), pic)
             written += 1
     out.info(f"{split}: {written} depth pictures in {viz_dir}")
 

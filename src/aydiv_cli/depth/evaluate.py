@@ -21,9 +21,10 @@ from aydiv_cli.contracts.depth import DepthStage
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.depth.metrics import DepthMetrics
 from aydiv_cli.depth.sparse import holdout_depth, sparse_depth
-from aydiv_cli.depth.viz import depth_picture, picture_path, write_picture
+from aydiv_cli.depth.viz import depth_picture, picture_path
 from aydiv_cli.depthmap import decode_depth_png
 from aydiv_cli.errors import DataError, UsageError
+from aydiv_cli.png import write_png
 from aydiv_cli.preset.loader import LoadedPreset
 
 
@@ -97,7 +98,7 @@ def evaluate_depth(
                         ecfg.max_depth,
                         stage.name,
                     )
-                    write_picture(picture_path(viz_dir, frame.frame_id, cam.name, stage.name), pic)
+                    write_png(picture_path(viz_dir, frame.frame_id, cam.name, stage.name), pic)
                     pictures += 1
     res = metrics.result()
     return {

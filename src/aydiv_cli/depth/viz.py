@@ -14,7 +14,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aydiv_cli.atomic import write_bytes
 from aydiv_cli.depth_colours import colour_bar, depth_bgr
 from aydiv_cli.safe_names import file_stem
 
@@ -84,10 +83,3 @@ def depth_picture(
 def picture_path(viz_dir: Path, frame_id: str, camera: str, method: str) -> Path:
     safe = file_stem(f"{frame_id}_{camera}")
     return Path(viz_dir) / f"{safe}_{method}.png"
-
-
-def write_picture(path: Path, picture: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", picture)
-    if not ok:
-        raise ValueError("could not encode the picture as PNG")
-    write_bytes(path, buf.tobytes())

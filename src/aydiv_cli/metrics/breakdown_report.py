@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from aydiv_cli.metrics.breakdown import ERRORS, ORACLES, POINT_BINS, Breakdown
-from aydiv_cli.metrics.plots import render_bars, safe_stem, write_png
+from aydiv_cli.metrics.plots import render_bars, safe_stem
 from aydiv_cli.metrics.waymo import RANGE_BANDS
+from aydiv_cli.png import write_png
 
 WIDTH = 80
 NAME_W = 16

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aydiv_cli.atomic import write_bytes
 from aydiv_cli.contracts.metric import Curve
+from aydiv_cli.png import write_png
 
 W, H = 720, 540
 LEFT, RIGHT, TOP, BOTTOM = 70, 20, 50, 60
@@ -75,15 +75,6 @@ def render(curve: Curve) -> np.ndarray:
 
 def safe_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "curve"
-
-
-def write_png(path: str | os.PathLike, img: np.ndarray) -> Path:
-    """Encode a BGR picture as PNG and write it atomically."""
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 BGR image
-        raise RuntimeError("PNG encoding failed")
-    write_bytes(path, buf.tobytes())
-    return Path(path)
 
 
 def write_plots(curves: dict[str, Curve], out_dir: str | os.PathLike) -> list[Path]:
