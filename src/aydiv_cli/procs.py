@@ -175,6 +175,7 @@ def _set_parent_death_signal() -> bool:
 
 
 def _watch_parent(parent_pid: int, interval: float) -> None:
+    """The portable fallback of the death signal: exit (ORPHAN_EXIT) once the parent is gone."""
     while True:
         time.sleep(interval)
         if os.getppid() != parent_pid:
@@ -192,16 +193,22 @@ def _on_worker_stop(_signum, _frame):
 
 
 def worker_process(
-    parent_pid: int, stoppable: bool = False, interval: float = WATCH_INTERVAL_S
+    parent_pid: int,
+    stoppable: bool = False,
+    interval: float = WATCH_INTERVAL_S,
+    death_signal: bool = True,
 ) -> None:
-    """Make this process a worker of `parent_pid`: see the module docstring."""
+    """Make this process a worker of `parent_pid`: see the module docstring. `interval`:
+    seconds between the watchdog's looks at the parent; `death_signal=False` leaves the
+    death signal unarmed, so that a test sees the watchdog alone (every caller keeps it)."""
     global _parent
     _parent = parent_pid
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # also discards one held back while starting
     signal.signal(signal.SIGTERM, _on_worker_stop if stoppable else signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-    _set_parent_death_signal()
+    if death_signal:
+        _set_parent_death_signal()
     exit_if_orphaned()  # the parent may have died before the death signal was armed
     threading.Thread(
         target=_watch_parent, args=(parent_pid, interval), name="aydiv-parent-watch", daemon=True
