@@ -302,32 +302,41 @@ def _spawn(args, tree: str, threads: int, path: Path | None) -> dict | None:
 
 
 def _startup(args, tree: str, path: Path | None, tmp: Path) -> dict | None:
-    """`aydiv train --max-steps 1` in a fresh process: wall seconds before the first step
-    (the whole run minus the engine's own `seconds`) and the process's CPU seconds."""
+    """`aydiv train --max-steps 1 --deterministic` in a fresh process, run through
+    `startup_probe.py`: wall seconds from the spawn to the first step's start (`to_step_s`)
+    and end (`through_step_s`), the process's CPU seconds at those points, and the whole
+    process's wall and CPU seconds (the checkpoint written after the step included)."""
     import resource
 
     out = tmp / f"startup-{tree}-{time.monotonic_ns()}"
-    flags = ["--deterministic"] if tree == "change" else ["--threads", "1"]
-    cmd = [sys.executable, "-m", "aydiv_cli", "train", "--preset", args.preset, "--out", str(out),
+    marks = out.with_suffix(".json")
+    cmd = [sys.executable, str(Path(__file__).parent / "startup_probe.py"), str(marks),
+           "train", "--preset", args.preset, "--out", str(out),
            "--cache-dir", str(args.cache_dir), "--max-steps", "1", "--workers", "0",
-           "--set", "train.val.every=0", "--json", *flags]  # fmt: skip
+           "--set", "train.val.every=0", "--json", "--deterministic"]  # fmt: skip
     env = dict(os.environ, OMP_NUM_THREADS="1")
     if path is not None:
         env["PYTHONPATH"] = str(path)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t = time.perf_counter()
+    t0, t = time.time(), time.perf_counter()
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if res.returncode:
+    if res.returncode or not marks.is_file():
         print(f"{tree} start-up run failed: {res.stderr[-2000:]}", file=sys.stderr)
         return None
-    doc = json.loads(res.stdout)
+    m = json.loads(marks.read_text())
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    rec = {"kind": "startup", "tree": tree, "preset": args.preset, "wall_s": wall,
-           "before_first_step_s": wall - doc["seconds"], "cpu_s": cpu}  # fmt: skip
+    rec = {"kind": "startup", "tree": tree, "preset": args.preset,
+           "to_step_s": m["start_time"] - t0, "to_step_cpu_s": m["start_cpu_s"],
+           "through_step_s": m["end_time"] - t0, "through_step_cpu_s": m["end_cpu_s"],
+           "wall_s": wall, "cpu_s": cpu}  # fmt: skip
     emit(rec)
     return rec
+
+
+STARTUP_KEYS = ("to_step_s", "to_step_cpu_s", "through_step_s", "through_step_cpu_s",
+                "wall_s", "cpu_s")  # fmt: skip
 
 
 def _summary(recs: list[dict]) -> dict:
@@ -387,10 +396,14 @@ def main(argv=None) -> int:
                     rec = _startup(args, tree, p, Path(tmp))
                     if rec:
                         got.setdefault(tree, []).append(rec)
+            meds = {tree: {k: statistics.median(r[k] for r in recs) for k in STARTUP_KEYS}
+                    for tree, recs in got.items()}  # fmt: skip
             for tree, recs in got.items():
-                emit({"kind": "startup_summary", "tree": tree, "rounds": len(recs),
-                      **{k: statistics.median(r[k] for r in recs)
-                         for k in ("wall_s", "before_first_step_s", "cpu_s")}})  # fmt: skip
+                emit({"kind": "startup_summary", "tree": tree, "rounds": len(recs), **meds[tree]})
+            if "base" in meds and "change" in meds:
+                emit({"kind": "startup_compare", "preset": args.preset,
+                      **{f"{k}_ratio": meds["base"][k] / meds["change"][k]
+                         for k in STARTUP_KEYS}})  # fmt: skip
             return 0
         for _ in range(args.rounds):
             if path is not None:
