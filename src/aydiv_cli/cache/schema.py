@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pyarrow as pa
 
+from aydiv_cli.cache.arrow_numpy import numeric, valid_mask
 from aydiv_cli.frames import BOX_PARAMS, Boxes, CameraImage, Frame
 
 SCHEMA_VERSION = 1
@@ -161,12 +162,12 @@ def _list_values(col: pa.ListArray | pa.ChunkedArray):
     """Flat values and offsets of a list column (handles chunked arrays and slices)."""
     if isinstance(col, pa.ChunkedArray):
         col = col.combine_chunks()
-    offsets = col.offsets.to_numpy()
+    offsets = numeric(col.offsets)
     return col.values.slice(offsets[0], offsets[-1] - offsets[0]), offsets - offsets[0]
 
 
-def _np(arr: pa.Array, dtype=None) -> np.ndarray:
-    out = arr.to_numpy(zero_copy_only=False)
+def _np(arr: pa.Array, dtype=None, fill: float | None = None) -> np.ndarray:
+    out = numeric(arr, fill)
     return out.astype(dtype) if dtype is not None else out
 
 
@@ -174,6 +175,17 @@ def _fixed_np(arr: pa.Array, size: int) -> np.ndarray:
     arr = arr.flatten() if isinstance(arr, pa.FixedSizeListArray) else arr
     values = _np(arr)
     return values.astype(np.float64 if values.dtype == object else values.dtype).reshape(-1, size)
+
+
+def _bbox2d(arr: pa.FixedSizeListArray) -> np.ndarray:
+    """(N, 4) float32 2D boxes, NaN for a box without one (a null entry)."""
+    out = np.full((len(arr), 4), np.nan, np.float32)
+    if arr.null_count == len(arr):
+        return out
+    values = numeric(arr.values.slice(arr.offset * 4, len(arr) * 4)).reshape(-1, 4)
+    valid = valid_mask(arr)
+    out[valid] = values[valid]
+    return out
 
 
 def table_to_frames(table: pa.Table, point_features: tuple[str, ...]) -> list[Frame]:
@@ -204,18 +216,13 @@ def table_to_frames(table: pa.Table, point_features: tuple[str, ...]) -> list[Fr
     bparams = np.stack([_np(bvals.field(p), np.float64) for p in BOX_PARAMS], axis=1)
     bl = np.array(bvals.field("label").to_pylist(), dtype=object)
     bc = np.array(bvals.field("category").to_pylist(), dtype=object)
-    bn = _np(bvals.field("num_points").fill_null(0), np.int32)
-    bd = _np(bvals.field("difficulty").fill_null(0), np.int8)
+    bn = _np(bvals.field("num_points"), np.int32, fill=0)
+    bd = _np(bvals.field("difficulty"), np.int8, fill=0)
     bt = np.array(bvals.field("track_id").to_pylist(), dtype=object)
-    btr = _np(bvals.field("truncation").fill_null(np.nan), np.float32)
-    boc = _np(bvals.field("occlusion").fill_null(-1), np.int8)
-    bal = _np(bvals.field("alpha").fill_null(np.nan), np.float32)
-    bbb = bvals.field("bbox2d")
-    bbb = (
-        np.full((len(bvals), 4), np.nan, np.float32)
-        if bbb.null_count == len(bbb)
-        else _fixed_np(bbb.fill_null(pa.scalar([np.nan] * 4, bbb.type)), 4).astype(np.float32)
-    )
+    btr = _np(bvals.field("truncation"), np.float32, fill=np.nan)
+    boc = _np(bvals.field("occlusion"), np.int8, fill=-1)
+    bal = _np(bvals.field("alpha"), np.float32, fill=np.nan)
+    bbb = _bbox2d(bvals.field("bbox2d"))
 
     frames = []
     for i in range(n):
