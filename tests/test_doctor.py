@@ -125,6 +125,7 @@ def test_a_new_run_directory_records_versions_and_the_command_line(tmp_path_fact
     env = rec["environment"]
     assert env["torch"]["version"] == torch.__version__ and env["aydiv"]
     assert env["spconv"]["version"] and env["python"]["version"]
+    assert env["stages"]["registered"] >= 20 and env["stages"]["imports_checked"] is False
     logs = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
     start = next(x for x in logs if x.get("event") == "start")
     assert start["precision"] == "bfloat16"  # train.amp on a CPU: bfloat16 autocast

@@ -9,9 +9,10 @@ memory), the CPU (threads, bfloat16 units), the spconv distribution and whether 
 build fits torch's (the classic mismatch: spconv's prebuilt `spconv-cuXYZ` wheels need the
 CUDA major version of torch; minor versions are compatible, CUDA's minor-version
 compatibility), the cache directory with its free disk, and every registered stage (a
-stage whose import raises is named). Problems (exit 1): spconv missing, failing to import,
-installed twice, or of another CUDA major than torch, a CPU-only spconv while CUDA is usable,
-a stage that fails to import. Warnings: no CUDA device, little free disk.
+stage whose import raises is named; run.json counts them without importing them).
+Problems (exit 1): spconv missing, failing to import, installed twice, or of another CUDA
+major than torch, a CPU-only spconv while CUDA is usable, a stage that fails to import.
+Warnings: no CUDA device, little free disk.
 """
 
 from __future__ import annotations
@@ -164,23 +165,29 @@ def _cache(cache_dir: Path | None) -> dict:
     return {"path": str(path), "exists": path.is_dir(), "free_gib": round(usage.free / 2**30, 2)}
 
 
-def _stages() -> tuple[dict, list[str]]:
-    broken, count = [], 0
-    for entry in registry.entries():
-        count += 1
+def _stages(import_them: bool) -> tuple[dict, list[str]]:
+    entries = registry.entries()
+    if not import_them:
+        return {"registered": len(entries), "imports_checked": False}, []
+    broken = []
+    for entry in entries:
         try:
             entry.load()
         except registry.AydivError as e:
             broken.append({"kind": entry.kind, "name": entry.name, "origin": entry.origin,
                            "error": str(e)})  # fmt: skip
-    return {"registered": count, "broken": broken}, [b["error"] for b in broken]
+    return {"registered": len(entries), "broken": broken}, [b["error"] for b in broken]
 
 
-def collect(cache_dir: Path | None = None) -> dict[str, Any]:
-    """Everything `aydiv doctor` reports, as plain data; `problems` lists what is broken."""
+def collect(cache_dir: Path | None = None, import_stages: bool = True) -> dict[str, Any]:
+    """Everything `aydiv doctor` reports, as plain data; `problems` lists what is broken.
+
+    `import_stages=False` (run.json) counts the registered stages without importing each
+    one: a run imports the stages its preset names while validating it, and importing the
+    others cost `aydiv train` ~0.15 CPU s before its first step (`aydiv doctor` checks them)."""
     cuda = _cuda()
     spconv, problems = _spconv(torch.version.cuda, cuda["available"])
-    stages, broken = _stages()
+    stages, broken = _stages(import_stages)
     warnings = []
     if not cuda["available"]:
         built = torch.version.cuda
@@ -233,6 +240,6 @@ def write_run_record(
         if "cache_dir" in call:
             record["cache_dir"] = call["cache_dir"]
     else:
-        record = {**call, "environment": collect()}
+        record = {**call, "environment": collect(import_stages=False)}
     write_text(path, json.dumps(record, indent=2) + "\n")
     return path
