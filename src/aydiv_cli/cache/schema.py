@@ -172,7 +172,10 @@ def _np(arr: pa.Array, dtype=None, fill: float | None = None) -> np.ndarray:
 
 
 def _fixed_np(arr: pa.Array, size: int) -> np.ndarray:
-    arr = arr.flatten() if isinstance(arr, pa.FixedSizeListArray) else arr
+    if isinstance(arr, pa.FixedSizeListArray):
+        # the child values in place (flatten() of a slice imports pyarrow.compute)
+        whole = arr.null_count == 0
+        arr = arr.values.slice(arr.offset * size, len(arr) * size) if whole else arr.flatten()
     values = _np(arr)
     return values.astype(np.float64 if values.dtype == object else values.dtype).reshape(-1, size)
 

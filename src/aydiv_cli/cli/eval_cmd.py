@@ -30,9 +30,6 @@ from aydiv_cli.console import Output
 from aydiv_cli.contracts.metric import MetricStage
 from aydiv_cli.convert import ensure_split
 from aydiv_cli.errors import UsageError
-from aydiv_cli.metrics.breakdown import breakdown_of
-from aydiv_cli.metrics.breakdown_report import count_table, delta_table, write_charts
-from aydiv_cli.metrics.plots import write_plots
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 
@@ -204,6 +201,12 @@ def eval_(
 
     def open_cache(cache_split: str):  # the ground truth's cache split (synthetic: generated)
         return ensure_split(loaded, cache_dir, cache_split, out, preset)
+
+    # imported here, not at the top: `aydiv --help` and every other command import this
+    # module, and the breakdown imports torch (the Waymo matcher), the plots cv2
+    from aydiv_cli.metrics.breakdown import breakdown_of
+    from aydiv_cli.metrics.breakdown_report import count_table, delta_table, write_charts
+    from aydiv_cli.metrics.plots import write_plots
 
     inputs = M.load_inputs(loaded, stage, pred, open_cache, gt, split)
     result, doc, n_pred = M.score_inputs(loaded, stage, inputs)
