@@ -23,6 +23,8 @@ import yaml
 from aydiv_cli.atomic import write_text
 from aydiv_cli.errors import DataError
 
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it
+
 
 @dataclass(frozen=True)
 class RunDir:
@@ -87,15 +89,16 @@ class RunDir:
 
     def write_preset(self, loaded) -> None:
         """preset.yaml: a `LoadedPreset`'s resolved document, headed by its hash."""
-        text = f"# resolved preset, hash {loaded.hash}\n" + yaml.safe_dump(
-            loaded.resolved, sort_keys=False
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: the same text, faster
+        text = f"# resolved preset, hash {loaded.hash}\n" + yaml.dump(
+            loaded.resolved, Dumper=dumper, sort_keys=False
         )
         write_text(self.preset_file, text)
 
     def read_preset(self) -> dict:
         """preset.yaml as written (unvalidated: `preset.loader.load_run` validates it)."""
         try:
-            data = yaml.safe_load(self.preset_file.read_text())
+            data = yaml.load(self.preset_file.read_text(), Loader=_SAFE_LOADER)
         except (OSError, ValueError, yaml.YAMLError) as e:  # ValueError: not UTF-8
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
         if not isinstance(data, dict):

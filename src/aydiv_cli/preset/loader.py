@@ -76,6 +76,11 @@ def find_preset(ref: str, relative_to: Path | None = None) -> Path:
     )
 
 
+#: yaml.safe_load's loader in C (libyaml) when PyYAML has it: the same documents, ~8x faster
+#: (a preset and its base cost `aydiv train` ~25 ms of start-up in pure Python)
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def yaml_problem(path: Path, e: yaml.YAMLError) -> UsageError:
     """One line for a YAML syntax error: the file, the line when known, the problem."""
     mark = getattr(e, "problem_mark", None)
@@ -85,7 +90,7 @@ def yaml_problem(path: Path, e: yaml.YAMLError) -> UsageError:
 
 def read_yaml(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=SAFE_LOADER)
     except OSError as e:
         raise UsageError(f"{path}: cannot read preset ({e.strerror})") from None
     except UnicodeDecodeError as e:
