@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 LAYERS: list[tuple[str, list[str]]] = [
-    ("base", ["aydiv_cli.procs", "aydiv_cli.stale_temps"]),
+    ("base", ["aydiv_cli.procs", "aydiv_cli.stale_temps", "aydiv_cli.startup_gc"]),
     (
         "errors and atomic files",
         ["aydiv_cli.errors", "aydiv_cli.atomic", "aydiv_cli.content_hash", "aydiv_cli"],

@@ -3,7 +3,8 @@
 `aydiv --help`, `aydiv eval --help` and every command's option parsing import no torch,
 spconv, cv2, pandas or scipy; `aydiv train` imports torch and spconv (it builds a model)
 but neither pandas (pyarrow's `to_numpy` pulled it in) nor the stages its preset does not
-name (run.json counted them by importing each).
+name (run.json counted them by importing each). The garbage collector `main()` pauses for
+the start-up runs again afterwards, with the start-up's objects frozen (`startup_gc`).
 """
 
 from __future__ import annotations
@@ -23,9 +24,12 @@ HEAVY = ("torch", "spconv", "cv2", "pandas", "scipy", "matplotlib")
 
 def _imported_after(code: str, watch: tuple[str, ...]) -> list[str]:
     """The modules of `watch` that are in sys.modules after running `code`."""
-    probe = (
-        f"{code}\nimport json, sys\nprint(json.dumps([m for m in {watch!r} if m in sys.modules]))"
-    )
+    return _run(code, f"[m for m in {watch!r} if m in sys.modules]")
+
+
+def _run(code: str, expr: str):
+    """The value of the Python expression `expr` after running `code` in a fresh process."""
+    probe = f"{code}\nimport json, sys\nprint(json.dumps({expr}))"
     out = subprocess.run(
         [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
         env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "100"},
@@ -35,10 +39,13 @@ def _imported_after(code: str, watch: tuple[str, ...]) -> list[str]:
 
 
 def _cli(*args: str) -> str:
+    """Python code running `aydiv ARGS` as the entry point does, then noting the collector's
+    state (`GC = (enabled, objects frozen)`)."""
     return (
-        "import sys\nfrom aydiv_cli.cli import main\n"
+        "import gc, sys\nfrom aydiv_cli.cli import main\n"
         f"sys.argv = ['aydiv', *{list(args)!r}]\n"
         "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "GC = (gc.isenabled(), gc.get_freeze_count())\n"
     )
 
 
@@ -59,6 +66,14 @@ def test_train_imports_torch_but_not_pandas_nor_unused_stages(tmp_path_factory, 
             str(tmp_path / "run"), "--loader-workers", "0", "--max-steps", "1",
             "--set", "train.val.every=0", "--json"]  # fmt: skip
     unused = ("aydiv_stages.metrics.av2", "aydiv_stages.sources.waymo", "pyarrow.compute")
-    got = _imported_after(_cli(*args), ("torch", "spconv", "pandas", *unused))
+    watch = ("torch", "spconv", "pandas", *unused)
+    got, (gc_on, frozen) = _run(_cli(*args), f"[[m for m in {watch!r} if m in sys.modules], GC]")
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
     assert got == ["torch", "spconv"]
+    assert gc_on and frozen > 100_000  # resumed before the first step, torch's objects frozen
+
+
+def test_other_commands_resume_the_collector_as_they_start():
+    gc_on, frozen = _run(_cli("presets", "list", "--json"), "GC")
+    assert gc_on and frozen > 10_000
+    assert _run("import gc\nimport aydiv_cli.cli", "gc.isenabled()") is True  # as a library

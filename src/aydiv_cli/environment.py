@@ -59,10 +59,17 @@ def recommended_spconv(torch_cuda: str | None) -> str:
     return "spconv-cu{}{}".format(*fits[-1])
 
 
+def _maybe_spconv(dist: md.Distribution) -> bool:
+    """Whether `dist` may be a spconv build, from its dist-info folder's name when importlib
+    knows it (reading every distribution's metadata cost ~25 ms of each `aydiv train`)."""
+    quick = getattr(dist, "_normalized_name", None)
+    return not isinstance(quick, str) or quick.lower().startswith("spconv")
+
+
 def _spconv(torch_cuda: str | None, cuda_usable: bool) -> tuple[dict, list[str]]:
     dists = sorted(
         {d.metadata["Name"]: d.version for d in md.distributions()
-         if (d.metadata["Name"] or "").lower().startswith("spconv")}.items()
+         if _maybe_spconv(d) and (d.metadata["Name"] or "").lower().startswith("spconv")}.items()
     )  # fmt: skip
     info: dict[str, Any] = {
         "distributions": [f"{n} {v}" for n, v in dists],

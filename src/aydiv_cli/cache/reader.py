@@ -79,7 +79,7 @@ class FrameCache:
                 f"{len(self.manifest.units)} shards done, e.g. {missing[:3]} missing); "
                 "run the same `aydiv convert` again to finish it"
             )
-        verify_shards(self.manifest, frame_rebuild_command(self.manifest))
+        verify_shards(self.manifest, lambda: frame_rebuild_command(self.manifest))
         self._files = ShardFiles()
         locs: list[tuple[int, int, int]] = []  # (file index, row group, row within group)
         ids: list[str] = []

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,10 +99,14 @@ def stamp_written(directory: Path, rec: dict[str, Any]) -> None:
     save_stamps(directory, stamps, before)
 
 
-def verify_shards(manifest: Manifest, rebuild: str, mode: str | None = None) -> None:
+def verify_shards(
+    manifest: Manifest, rebuild: str | Callable[[], str], mode: str | None = None
+) -> None:
     """Check every shard of `manifest`; DataError naming the first corrupt one.
 
-    `rebuild` is the command that rebuilds a shard, with `{unit}` and `{file}` fields."""
+    `rebuild` is the command that rebuilds a shard, with `{unit}` and `{file}` fields, or a
+    function returning it (called only for a corrupt shard: `frame_rebuild_command` imports
+    the source stage, e.g. torch for the synthetic source)."""
     mode = mode or verify_mode()
     if mode == "off":
         return
@@ -112,6 +117,7 @@ def verify_shards(manifest: Manifest, rebuild: str, mode: str | None = None) -> 
         for unit, rec in manifest.shards.items():
             if not shard_intact(directory, rec, mode, stamps):
                 file = directory / rec["file"]
+                rebuild = rebuild if isinstance(rebuild, str) else rebuild()
                 raise ShardChecksumError(
                     f"{file}: checksum mismatch, the shard changed on disk after it was "
                     f"written (its manifest records sha256 {rec['sha256'][:16]}...); rebuild "

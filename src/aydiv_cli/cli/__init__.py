@@ -108,6 +108,9 @@ _register()
 def main() -> None:
     import sys
 
+    from aydiv_cli import startup_gc
+
+    startup_gc.pause()  # until the command's set-up is done (cli.common.command)
     try:
         app(args=completion.bare_means_auto(sys.argv[1:]), prog_name="aydiv")
     except Exception as err:  # raised outside a command body (start-up, a callback)

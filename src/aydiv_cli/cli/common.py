@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from typer.exceptions import TyperException
 
-from aydiv_cli import procs
+from aydiv_cli import procs, startup_gc
 from aydiv_cli.console import stderr
 from aydiv_cli.errors import AydivError
 
@@ -103,11 +103,19 @@ def report_error(err: AydivError) -> None:
         stderr.print(f"[red]aydiv: error:[/red] {escape(line)}", highlight=False, soft_wrap=True)
 
 
-def command(fn):
-    """Run a command body with aydiv's error policy: user mistakes are one line + exit code."""
+def command(fn=None, *, resumes_gc: bool = False):
+    """Run a command body with aydiv's error policy: user mistakes are one line + exit code.
+
+    The body starts by resuming the garbage collector that `main()` paused for the start-up
+    (`aydiv_cli.startup_gc`), unless `resumes_gc`: then the body resumes it itself once its
+    set-up is done (`aydiv train`: before the first step); it is resumed when the body ends."""
+    if fn is None:
+        return functools.partial(command, resumes_gc=resumes_gc)
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        if not resumes_gc:
+            startup_gc.resume()
         try:
             with procs.stop_signals():  # SIGTERM unwinds like Ctrl-C
                 return fn(*args, **kwargs)
@@ -132,5 +140,7 @@ def command(fn):
                 raise
             report_error(unexpected(err))
             raise typer.Exit(1) from None
+        finally:
+            startup_gc.resume()
 
     return wrapper

@@ -77,7 +77,7 @@ ResumeOpt = Annotated[
 ]
 
 
-@command
+@command(resumes_gc=True)  # the engine resumes it before the first step
 def train(
     preset: Annotated[
         str | None,

@@ -38,7 +38,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from aydiv_cli import evaluate as M
-from aydiv_cli import procs
+from aydiv_cli import procs, startup_gc
 from aydiv_cli.cache import FrameCache
 from aydiv_cli.console import Output
 from aydiv_cli.convert import ensure_split
@@ -248,6 +248,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
     # -- the loop ---------------------------------------------------------------------------
 
     def run(self) -> TrainSummary:
+        startup_gc.resume()  # set-up done (`aydiv train` paused the collector for it)
         cfg, ctx, out = self.cfg, self.ctx, self.out
         started = time.perf_counter()
         frames_done = 0
