@@ -1,6 +1,7 @@
 """CLI start-up: wall seconds of short commands in fresh processes, this tree vs a base tree.
 
     python benchmarks/bench_cli.py --base /tmp/base-daily/src --rounds 7
+    python benchmarks/bench_cli.py --base /tmp/base-startup/src --command help --command eval-help
 
 Rounds alternate the trees (ABAB) and the summary gives medians and their ratio, so that a
 shared machine's load hits both alike. One JSON line per run and per summary on stdout.
@@ -19,6 +20,7 @@ from pathlib import Path
 
 COMMANDS = {
     "presets-list-json": ["presets", "list", "--json"],
+    "help": ["--help"],
     "eval-help": ["eval", "--help"],
 }
 
@@ -45,8 +47,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", type=Path, required=True, help="the base tree's src folder")
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--command", action="append", choices=sorted(COMMANDS),
+                    help="time only these (repeatable; default all)")  # fmt: skip
     args = ap.parse_args()
-    for name in COMMANDS:
+    for name in args.command or COMMANDS:
         walls: dict[str, list[float]] = {"base": [], "change": []}
         for _ in range(args.rounds):
             walls["base"].append(one("base", args.base, name))

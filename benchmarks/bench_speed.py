@@ -335,6 +335,11 @@ def _startup(args, tree: str, path: Path | None, tmp: Path) -> dict | None:
     return rec
 
 
+def _loadavg() -> str:
+    """The 1, 5 and 15 minute load averages (how busy the shared machine was)."""
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 STARTUP_KEYS = ("to_step_s", "to_step_cpu_s", "through_step_s", "through_step_cpu_s",
                 "wall_s", "cpu_s")  # fmt: skip
 
@@ -390,6 +395,7 @@ def main(argv=None) -> int:
         path = _link_tree(args.base, Path(tmp) / "base") if args.base else None
         mine = _link_tree(args.change, Path(tmp) / "change") if args.change else None
         if args.startup:
+            emit({"kind": "load", "when": "start", "loadavg": _loadavg()})
             got: dict[str, list[dict]] = {}
             for _ in range(args.rounds):
                 for tree, p in ((("base", path),) if path else ()) + (("change", mine),):
@@ -404,6 +410,7 @@ def main(argv=None) -> int:
                 emit({"kind": "startup_compare", "preset": args.preset,
                       **{f"{k}_ratio": meds["base"][k] / meds["change"][k]
                          for k in STARTUP_KEYS}})  # fmt: skip
+            emit({"kind": "load", "when": "end", "loadavg": _loadavg()})
             return 0
         for _ in range(args.rounds):
             if path is not None:
