@@ -304,8 +304,9 @@ def _spawn(args, tree: str, threads: int, path: Path | None) -> dict | None:
 def _startup(args, tree: str, path: Path | None, tmp: Path) -> dict | None:
     """`aydiv train --max-steps 1 --deterministic` in a fresh process, run through
     `startup_probe.py`: wall seconds from the spawn to the first step's start (`to_step_s`)
-    and end (`through_step_s`), the process's CPU seconds at those points, and the whole
-    process's wall and CPU seconds (the checkpoint written after the step included)."""
+    and end (`through_step_s`), the process's CPU seconds at those points, the garbage
+    collector's passes and seconds before the step, and the whole process's wall and CPU
+    seconds (the checkpoint written after the step included)."""
     import resource
 
     out = tmp / f"startup-{tree}-{time.monotonic_ns()}"
@@ -330,7 +331,8 @@ def _startup(args, tree: str, path: Path | None, tmp: Path) -> dict | None:
     rec = {"kind": "startup", "tree": tree, "preset": args.preset,
            "to_step_s": m["start_time"] - t0, "to_step_cpu_s": m["start_cpu_s"],
            "through_step_s": m["end_time"] - t0, "through_step_cpu_s": m["end_cpu_s"],
-           "wall_s": wall, "cpu_s": cpu}  # fmt: skip
+           "wall_s": wall, "cpu_s": cpu, "gc_passes_to_step": m["gc_passes"],
+           "gc_full_passes_to_step": m["gc_full_passes"], "gc_s_to_step": m["gc_s"]}  # fmt: skip
     emit(rec)
     return rec
 
@@ -341,7 +343,7 @@ def _loadavg() -> str:
 
 
 STARTUP_KEYS = ("to_step_s", "to_step_cpu_s", "through_step_s", "through_step_cpu_s",
-                "wall_s", "cpu_s")  # fmt: skip
+                "wall_s", "cpu_s", "gc_s_to_step")  # fmt: skip
 
 
 def _summary(recs: list[dict]) -> dict:
