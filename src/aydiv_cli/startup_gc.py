@@ -5,10 +5,11 @@ and CPython's cyclic collector traverses all of them on each full collection it 
 on the way: four full passes, ~0.25 CPU s of `aydiv train`'s ~2 s before its first step,
 for garbage that is not there (imports create live objects). So `aydiv`'s entry point
 pauses the collector (`pause`), and a command resumes it once its set-up is done
-(`resume`): `aydiv train` right before its first step, every other command as its body
-starts (`cli.common.command`). Resuming first freezes what exists (`gc.freeze`: modules,
-classes, the model), so that later full collections skip it, and forked DataLoader workers
-share those pages instead of copying them when the collector would touch them.
+(`resume`): `aydiv train` right before its first step (or the `--max-minutes` probe's),
+every other command as its body starts (`cli.common.command`). Resuming first freezes
+what exists (`gc.freeze`: modules, classes, the model), so that later full collections
+skip it, and forked DataLoader workers share those pages instead of copying them when the
+collector would touch them.
 
 Only the command line pauses: importing aydiv as a library changes nothing.
 """

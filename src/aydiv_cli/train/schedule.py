@@ -129,6 +129,7 @@ def probe(loaded: LoadedPreset, opts, out, origin: float | None = None, clock=ti
     start)."""
     import torch
 
+    from aydiv_cli import startup_gc
     from aydiv_cli.model.batch import collate
     from aydiv_cli.train.distributed import init_distributed
     from aydiv_cli.train.engine import Trainer, TrainOptions, _Quiet
@@ -142,6 +143,7 @@ def probe(loaded: LoadedPreset, opts, out, origin: float | None = None, clock=ti
         popts = TrainOptions(out=scratch, cache_dir=opts.cache_dir, device=opts.device,
                              workers=0, json_mode=True, preset_ref=opts.preset_ref)  # fmt: skip
         t = Trainer(loaded, popts, _Quiet(), ctx)
+        startup_gc.resume()  # the probed steps run as the training's will (Trainer.run)
         setup_s = clock() - began
         b = t.cfg.batch_size
         n = len(t.dataset)
