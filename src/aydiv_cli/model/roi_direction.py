@@ -18,8 +18,10 @@ FC layers give one logit: the GT points opposite to the RoI (heading difference 
 Its inputs do not pass through the detector's backbones, and it trains on its own copy of
 the foreground RoIs, a share `flip` of them turned by pi, by BCE; at inference a refined box
 whose RoI's logit is > 0 is turned by pi. On 200 held-out synth-tiny frames the branch alone
-(trained on jittered GT boxes of 1024 frames, 1500 steps) told the direction of 92% of
-vehicles and cyclists; pedestrians carry no LiDAR direction cue (53%).
+(trained on jittered GT boxes of 512 frames, 600 steps) told the direction of 91% of the
+vehicles and 93% of the cyclists; pedestrians carry no LiDAR direction cue (47%); in the
+quick start held-out vehicle APH / AP went from 0.54 to 0.93-0.94
+(benchmarks/heading_probes/direction_branch.py, results/synth-tiny-preset.jsonl).
 """
 
 from __future__ import annotations
