@@ -248,6 +248,7 @@ class Detector(nn.Module):
 
 
 def _sensor(batch: Batch) -> torch.Tensor:
-    """(B, 3) the ego origin (where the LiDAR looks from, to the branch's accuracy) in each
-    sample's augmented frame."""
+    """(B, 3) the ego origin in each sample's augmented frame, taken as where the LiDAR looks
+    from (the synthetic world's sensor sits there; a real rig's LiDAR is a metre or two from
+    it, so there the direction branch's bearing to the sensor is approximate)."""
     return batch.T_aug_from_ego[:, :3, 3].to(batch.points.dtype)

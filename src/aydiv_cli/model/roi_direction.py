@@ -20,7 +20,7 @@ the foreground RoIs, a share `flip` of them turned by pi, by BCE; at inference a
 whose RoI's logit is > 0 is turned by pi. On 200 held-out synth-tiny frames the branch alone
 (trained on jittered GT boxes of 512 frames, 600 steps) told the direction of 91% of the
 vehicles and 93% of the cyclists; pedestrians carry no LiDAR direction cue (47%); in the
-quick start held-out vehicle APH / AP went from 0.54 to 0.93-0.94
+quick start held-out vehicle APH / AP went from 0.50-0.61 to 0.93-0.94
 (benchmarks/heading_probes/direction_branch.py, results/synth-tiny-preset.jsonl).
 """
 
