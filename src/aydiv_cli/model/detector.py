@@ -217,7 +217,7 @@ class Detector(nn.Module):
                 cfg = self.cfg.roi_head
                 rois = roi_direction.turn_some(targets["rois"][fg], cfg.direction.flip)
                 logit = self.direction(rois, sample, batch.points, _sensor(batch), batch.cameras)
-                args = (logit, targets["gt"][fg][:, 6], rois[:, 6], torch.ones_like(sample).bool())
+                args = (logit, targets["gt"][fg][:, 6], rois[:, 6])
                 losses["rcnn_dir"] = roi_direction.loss(*args) * cfg.loss_weights.dir
                 stats["rcnn_dir_acc"] = roi_direction.accuracy(*args)
         if "gates" in extras:

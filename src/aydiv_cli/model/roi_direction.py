@@ -59,17 +59,15 @@ def apply(boxes: torch.Tensor, logit: torch.Tensor) -> torch.Tensor:
     return torch.cat([boxes[..., :6], yaw[..., None]], -1)
 
 
-def loss(logit: torch.Tensor, gt_yaw, roi_yaw, fg: torch.Tensor) -> torch.Tensor:
-    """Mean BCE of the direction logits of the foreground RoIs (0 when there is none)."""
+def loss(logit: torch.Tensor, gt_yaw, roi_yaw) -> torch.Tensor:
+    """Mean BCE of the direction logits (R,) of foreground RoIs against their GT yaw."""
     target = opposite(gt_yaw, roi_yaw).to(logit.dtype)
-    bce = F.binary_cross_entropy_with_logits(logit, target, reduction="none")
-    return (bce * fg).sum() / fg.sum().clamp(min=1).to(logit.dtype)
+    return F.binary_cross_entropy_with_logits(logit, target)
 
 
-def accuracy(logit: torch.Tensor, gt_yaw, roi_yaw, fg: torch.Tensor) -> torch.Tensor:
-    """Share of foreground RoIs whose direction logit is right (a training statistic)."""
-    right = ((logit > 0).to(roi_yaw.dtype) == opposite(gt_yaw, roi_yaw)) & fg
-    return right.sum().float() / fg.sum().clamp(min=1).float()
+def accuracy(logit: torch.Tensor, gt_yaw, roi_yaw) -> torch.Tensor:
+    """Share of the RoIs whose direction logit is right (a training statistic)."""
+    return ((logit > 0).to(roi_yaw.dtype) == opposite(gt_yaw, roi_yaw)).float().mean()
 
 
 def _mlp(cin: int, channels: list[int], momentum: float) -> tuple[nn.Sequential, int]:

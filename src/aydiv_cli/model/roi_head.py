@@ -216,7 +216,7 @@ class RoIHead(nn.Module):
         """Refined boxes (..., 7) from residuals w.r.t. each RoI's canonical frame."""
         local_anchor = torch.cat([torch.zeros_like(rois[..., :3]), rois[..., 3:6],
                                   torch.zeros_like(rois[..., 6:])], -1)  # fmt: skip
-        local = box_coder.decode(reg[..., :7], local_anchor)
+        local = box_coder.decode(reg, local_anchor)
         boxes = from_canonical(local, rois)
         boxes = torch.cat([boxes[..., :6], box_coder.wrap_angle(boxes[..., 6:])], -1)
         return boxes
