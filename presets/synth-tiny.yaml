@@ -83,6 +83,14 @@ model:
     reg_fc: [64]
     dropout: 0.0
     sampler: {rois_per_image: 64}
+    # Scoring, chosen on world seed 0's quick-start weights (mAPH L2 0.269 with Voxel R-CNN's
+    # RoI confidence alone and class-agnostic NMS): the short schedule leaves the RoI
+    # confidence a weaker ranker than the RPN's score, and their geometric blend RoI^0.7 *
+    # RPN^0.3 gave 0.365 (0.357 at 0.5, 0.327 at 0.7); the final NMS per class keeps the
+    # cyclists that a pedestrian box beside them suppressed (cyclist AP L1 0.30 -> 0.35):
+    # 0.381 (benchmarks/results/synth-tiny-preset.jsonl).
+    rpn_score_weight: 0.3
+    nms_per_class: true
     score_thresh: 0.1
     max_detections: 50
   image:

@@ -265,6 +265,13 @@ class RoIHeadConfig(_Section):
             }  # fmt: skip
         return data
 
+    rpn_score_weight: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="final score = RoI confidence^(1-w) * RPN score^w (0: Voxel R-CNN's "
+        "RoI confidence alone; 0.5: the geometric mean of two-stage CenterPoint / PV-RCNN++)",
+    )
     score_thresh: float = Field(0.1, ge=0, le=1, description="drop detections below")
     nms_iou: float = Field(0.1, gt=0, le=1, description="final rotated NMS after refinement")
     nms_per_class: bool = Field(False, description="Voxel R-CNN: class-agnostic final NMS")

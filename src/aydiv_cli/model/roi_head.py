@@ -259,6 +259,9 @@ class RoIHead(nn.Module):
         if direction is not None:
             boxes = roi_direction.apply(boxes, direction)
         scores = torch.sigmoid(cls)
+        w = cfg.rpn_score_weight
+        if w > 0:
+            scores = scores ** (1 - w) * proposals["scores"].to(scores.dtype) ** w
         out = []
         for i in range(boxes.shape[0]):
             keep = proposals["valid"][i] & (scores[i] >= cfg.score_thresh)
