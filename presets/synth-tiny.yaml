@@ -4,25 +4,29 @@ description: tiny synthetic world (32-beam LiDAR, one 256x128 camera, 30 m) for 
 base: synth
 dataset:
   name: synth-tiny
-# 1024 two-frame steps (two epochs) over 1024 generated frames (generation is cheap: about
-# 20 s), so that the detector learns the world rather than memorising it: on these 200 val
-# frames 640 steps over 1024 frames reached mAP L2 0.28 where 512 steps over the former 64
-# frames reached 0.19 (benchmarks/results/synth-tiny-preset.jsonl). Validation once, after
-# the last step. The README's train + infer + eval: about 7 minutes on 2 cores.
+# 1280 two-frame steps (two epochs) over 1280 generated frames (generation is cheap: about
+# 25 s), so that the detector learns the world rather than memorising it: on 200 val frames
+# 640 steps over 1024 frames reached mAP L2 0.28 where 512 steps over the former 64 frames
+# reached 0.19; on world seed 0, 1280 steps at lr 0.006 reached mAPH L2 0.409 where 1024
+# steps at lr 0.003 reached 0.381 (benchmarks/results/synth-tiny-preset.jsonl). Validation
+# once, after the last step. The README's train + infer + eval: under 10 minutes on 2 cores.
 train:
-  epochs: 2  # 512 steps each (train.steps would override epochs set with --set)
+  epochs: 2  # 640 steps each
   batch_size: 2
-  optimizer: {lr: 0.003}
+  optimizer: {lr: 0.006}
   log_every: 16
   val: {every: 2, batch_size: 4}
 augment:
   gt_sampling: {per_frame: {VEHICLE: 10, PEDESTRIAN: 10, CYCLIST: 10}, min_points: 5}
 infer:
   batch_size: 4
+  # each frame also seen mirrored (y -> -y), boxes merged by 3D WBF: seed 0 mAPH L2 0.409 ->
+  # 0.431, vehicle APH L1 0.597 -> 0.636, for twice the inference time (--tta identity: off)
+  tta: {views: flip_y}
 source:
   name: synth
   config:
-    frames: {train: 1024, val: 200}
+    frames: {train: 1280, val: 200}
     frames_per_shard: 16
     world:
       range_m: 30.0

@@ -131,9 +131,13 @@ def test_views_batched_or_one_at_a_time_give_the_same_fused_boxes(model, micro):
     a, b = (r.result.table for r in runs)
     assert runs[0].view_boxes == runs[1].view_boxes and len(runs[1].view_seconds) == 3
     assert len(a) == len(b) > 0
-    np.testing.assert_allclose(a.params, b.params, atol=1e-4)
-    np.testing.assert_allclose(a.score, b.score, atol=1e-5)
     assert a.frames == tuple(val.frame_ids)
+    # the same boxes; boxes whose scores tie within float noise may swap places
+    oa, ob = (np.lexsort((t.params[:, 1].round(3), t.params[:, 0].round(3), t.frame_id))
+              for t in (a, b))  # fmt: skip
+    assert (a.frame_id[oa] == b.frame_id[ob]).all()
+    np.testing.assert_allclose(a.params[oa], b.params[ob], atol=1e-4)
+    np.testing.assert_allclose(a.score[oa], b.score[ob], atol=1e-5)
 
 
 def test_infer_tta_cli_reports_each_view(micro, tmp_path):

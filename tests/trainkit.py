@@ -35,6 +35,8 @@ train:
   batch_size: 2
   log_every: 1
   val: {every: 1, batch_size: 2}
+infer:
+  tta: {views: ""}  # plain inference: the tests compare it with model.predict
 """
 
 

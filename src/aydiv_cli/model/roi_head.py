@@ -22,6 +22,9 @@ Confidence: BCE to clamp((IoU - 0.25) / 0.5, 0, 1) of the RoI with its GT (Voxel
 canonical frame (heading flipped into [-pi/2, pi/2]), smooth-L1, plus the corner loss of the
 decoded box, both over foreground RoIs with IoU >= fg_thresh. Front from back: the RoI's
 direction (the RPN's bin), or the direction branch of `model.roi_direction` where it runs.
+Final score: the confidence, or with `rpn_score_weight` w > 0 confidence^(1-w) * RPN
+score^w (two-stage CenterPoint and PV-RCNN++ use the geometric mean; Voxel R-CNN w = 0);
+then the final NMS, class-agnostic as in Voxel R-CNN or per class (`nms_per_class`).
 """
 
 from __future__ import annotations
