@@ -7,9 +7,11 @@ dataset:
 # 1280 two-frame steps (two epochs) over 1280 generated frames (generation is cheap: about
 # 25 s), so that the detector learns the world rather than memorising it: on 200 val frames
 # 640 steps over 1024 frames reached mAP L2 0.28 where 512 steps over the former 64 frames
-# reached 0.19; on world seed 0, 1280 steps at lr 0.006 reached mAPH L2 0.409 where 1024
-# steps at lr 0.003 reached 0.381 (benchmarks/results/synth-tiny-preset.jsonl). Validation
-# once, after the last step. The README's train + infer + eval: under 10 minutes on 2 cores.
+# reached 0.19 (benchmarks/results/synth-tiny-preset.jsonl); on world seed 0 (1024 frames,
+# the scoring below), 1280 steps at lr 0.006 reached mAPH L2 0.409 where 1024 steps at lr
+# 0.003 reached 0.381 (benchmarks/results/synth-tiny-schedule.jsonl). Validation once,
+# after the last step. The README's train + infer + eval: 8.4 minutes on an idle 2-core
+# machine.
 train:
   epochs: 2  # 640 steps each
   batch_size: 2
@@ -20,8 +22,9 @@ augment:
   gt_sampling: {per_frame: {VEHICLE: 10, PEDESTRIAN: 10, CYCLIST: 10}, min_points: 5}
 infer:
   batch_size: 4
-  # each frame also seen mirrored (y -> -y), boxes merged by 3D WBF: seed 0 mAPH L2 0.409 ->
-  # 0.431, vehicle APH L1 0.597 -> 0.636, for twice the inference time (--tta identity: off)
+  # each frame also seen mirrored (y -> -y), boxes merged by 3D WBF, for twice the inference
+  # time: world seed 0 mAPH L2 0.404 -> 0.422, vehicle APH L1 0.539 -> 0.591
+  # (benchmarks/results/synth-tiny-preset.jsonl; --tta identity turns it off)
   tta: {views: flip_y}
 source:
   name: synth
@@ -92,7 +95,7 @@ model:
     # confidence a weaker ranker than the RPN's score, and their geometric blend RoI^0.7 *
     # RPN^0.3 gave 0.365 (0.357 at 0.5, 0.327 at 0.7); the final NMS per class keeps the
     # cyclists that a pedestrian box beside them suppressed (cyclist AP L1 0.30 -> 0.35):
-    # 0.381 (benchmarks/results/synth-tiny-preset.jsonl).
+    # 0.381 (benchmarks/results/synth-tiny-scoring.jsonl).
     rpn_score_weight: 0.3
     nms_per_class: true
     score_thresh: 0.1
