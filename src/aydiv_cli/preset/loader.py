@@ -257,8 +257,20 @@ def load(ref: str, overrides: list[str] | tuple[str, ...] = ()) -> LoadedPreset:
         apply_override(data, text)
     source = f"preset {ref}" + (" (with --set overrides)" if overrides else "")
     preset = validate(data, source)
+    _check_epochs_override(preset, ref, overrides)
     resolved = resolved_dict(preset)
     return LoadedPreset(preset, resolved, preset_hash(resolved))
+
+
+def _check_epochs_override(preset: Preset, ref: str, overrides) -> None:
+    """`--set train.epochs=N` on a preset whose `train.steps` is set would change nothing
+    (steps win): one line instead of a silently unchanged schedule."""
+    keys = {".".join(parse_override(text)[0]) for text in overrides}
+    if "train.epochs" in keys and "train.steps" not in keys and preset.train.steps:
+        raise UsageError(
+            f"--set train.epochs has no effect: preset {ref} sets train.steps="
+            f"{preset.train.steps}, which wins over epochs; add --set train.steps=null"
+        )
 
 
 def load_resolved(resolved: dict[str, Any], source: str) -> LoadedPreset:
