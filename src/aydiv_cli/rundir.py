@@ -23,7 +23,10 @@ import yaml
 from aydiv_cli.atomic import write_text
 from aydiv_cli.errors import DataError
 
-_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it
+#: yaml's safe loader and dumper in C (libyaml) when PyYAML has them: the same documents and
+#: text, ~8x faster (a preset and its base cost `aydiv train` ~25 ms of start-up in Python)
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+SAFE_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 @dataclass(frozen=True)
@@ -89,16 +92,15 @@ class RunDir:
 
     def write_preset(self, loaded) -> None:
         """preset.yaml: a `LoadedPreset`'s resolved document, headed by its hash."""
-        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: the same text, faster
         text = f"# resolved preset, hash {loaded.hash}\n" + yaml.dump(
-            loaded.resolved, Dumper=dumper, sort_keys=False
+            loaded.resolved, Dumper=SAFE_DUMPER, sort_keys=False
         )
         write_text(self.preset_file, text)
 
     def read_preset(self) -> dict:
         """preset.yaml as written (unvalidated: `preset.loader.load_run` validates it)."""
         try:
-            data = yaml.load(self.preset_file.read_text(), Loader=_SAFE_LOADER)
+            data = yaml.load(self.preset_file.read_text(), Loader=SAFE_LOADER)
         except (OSError, ValueError, yaml.YAMLError) as e:  # ValueError: not UTF-8
             raise DataError(f"{self.preset_file}: unreadable ({e})") from None
         if not isinstance(data, dict):

@@ -24,7 +24,7 @@ from aydiv_cli import registry
 from aydiv_cli.config.stage_spec import stage_fields, stage_values
 from aydiv_cli.errors import UsageError
 from aydiv_cli.preset.schema import Preset
-from aydiv_cli.rundir import RunDir
+from aydiv_cli.rundir import SAFE_LOADER, RunDir
 
 PRESET_SUFFIXES = (".yaml", ".yml")
 
@@ -74,11 +74,6 @@ def find_preset(ref: str, relative_to: Path | None = None) -> Path:
         f"unknown preset {ref!r} (built-in: {', '.join(builtin_names())}){hint}; "
         "or give a path to a .yaml file"
     )
-
-
-#: yaml.safe_load's loader in C (libyaml) when PyYAML has it: the same documents, ~8x faster
-#: (a preset and its base cost `aydiv train` ~25 ms of start-up in pure Python)
-SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def yaml_problem(path: Path, e: yaml.YAMLError) -> UsageError:
