@@ -27,11 +27,17 @@ def _proposals():
     }
 
 
-@pytest.mark.parametrize("weight", [0.0, 0.3, 0.5, 1.0])
-def test_final_score_blends_roi_confidence_with_the_rpn_score(weight):
+def _head(weight):
+    """synth-tiny's RoI head scoring with `rpn_score_weight` = weight, no score threshold."""
     det = build_detector(loader.load("synth-tiny", [f"model.roi_head.rpn_score_weight={weight}"]))
     head = det.roi_head
     head.cfg = head.cfg.model_copy(update={"score_thresh": 0.0})
+    return head
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.3, 0.5, 1.0])
+def test_final_score_blends_roi_confidence_with_the_rpn_score(weight):
+    head = _head(weight)
     cls = torch.tensor([[2.0, -1.0, 0.5]])
     reg = torch.zeros(1, 3, 7)
     (out,) = head.postprocess(cls, reg, _proposals())
@@ -49,12 +55,7 @@ def test_blend_changes_the_ranking_where_the_two_stages_disagree():
     props = _proposals()
     ranks = {}
     for weight in (0.0, 0.7):
-        det = build_detector(
-            loader.load("synth-tiny", [f"model.roi_head.rpn_score_weight={weight}"])
-        )
-        head = det.roi_head
-        head.cfg = head.cfg.model_copy(update={"score_thresh": 0.0})
-        (out,) = head.postprocess(cls, torch.zeros(1, 3, 7), props)
+        (out,) = _head(weight).postprocess(cls, torch.zeros(1, 3, 7), props)
         ranks[weight] = out["boxes"][:, 0].tolist()
     assert ranks[0.0][:2] == [15.0, 5.0]
     assert ranks[0.7][:2] == [5.0, 15.0]
