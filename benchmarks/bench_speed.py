@@ -16,7 +16,12 @@ the val split. It reports the median seconds per step, training and inference fr
 the loss of every step (equal between trees at one thread), the step's floating-point
 operations (`torch.utils.flop_counter`, one step: the dense and sparse-conv matmuls and
 convolutions, forward and backward) and, with `--parts`, the exclusive seconds per part of
-the step (each part's time minus the parts it calls).
+the step (each part's time minus the parts it calls). `--ops` adds where those seconds go
+below the parts: the operator calls per part that reach the dispatcher (one step, forward
+per part and the whole backward) and each aten operator's share of the step's self CPU
+time under `torch.profiler` (shares, since the profiler's own cost inflates the seconds).
+`--compile-pool` runs the RoI voxel-query pooling through `torch.compile` (an experiment:
+the product runs eager), the warm-up step's wall seconds then include the compilation.
 
 Lines: one `child` line per run, then per tree and thread count a `summary` line (medians
 over rounds), a `compare` line (change / base ratios) and a `peak` line: a 2048^3 float32
@@ -179,6 +184,12 @@ def run_child(args) -> dict:
     model = build_detector(loaded)
     params = [q for q in model.parameters() if q.requires_grad]
     opt = build_optimizer(params, cfg)
+    if args.compile_pool:  # inductor's fused kernels for the RoI voxel-query pooling
+        from aydiv_cli.model.voxel_query import VoxelQueryPool
+
+        for m in model.modules():
+            if isinstance(m, VoxelQueryPool):
+                m.forward = torch.compile(m.forward, dynamic=True)
     timer = PartTimer()
     if args.parts:
         timer.wrap(model)
@@ -193,7 +204,9 @@ def run_child(args) -> dict:
         timer.timed("optimizer", opt.step)
         return float(out["total"].detach())
 
+    t = time.perf_counter()
     losses = [step(batches[0], 0)]  # warm-up
+    warmup_s = time.perf_counter() - t
     timer.seconds.clear()
     times, cpu = [], []
     for i, b in enumerate(batches[1:], 1):
@@ -212,6 +225,8 @@ def run_child(args) -> dict:
         "s_per_step": statistics.median(times),
         "cpu_s_per_step": statistics.median(cpu),
         "data_s_per_step": data_s,
+        "warmup_step_s": warmup_s,
+        "compile_pool": args.compile_pool,
         "train_frames_per_s": cfg.batch_size / statistics.median(times),
         "losses": losses,
     }
@@ -224,9 +239,40 @@ def run_child(args) -> dict:
         rec["step_flops"] = flops = _flops(lambda: step(batches[0], 0))
         rec["achieved_gflops"] = flops / statistics.median(times) / 1e9
         rec["gflops_per_cpu_s"] = flops / statistics.median(cpu) / 1e9  # per busy core
+    if args.ops:
+        rec.update(_ops(step, batches, timer))
     if args.infer_frames:
         rec["infer_frames_per_s"] = _infer(model, loaded, args, torch)
     return rec
+
+
+def _ops(step, batches, timer) -> dict:
+    """Dispatcher-level operator calls of one step by part, and the aten operators' shares
+    of the step's self CPU time (profiled over every measured batch); calls outside a timed
+    part count as `forward`."""
+    from collections import Counter
+
+    from torch.profiler import ProfilerActivity, profile
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    calls: Counter = Counter()
+    where = timer._stack  # the part being run (the model's parts only with --parts)
+
+    class Count(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            calls[where[-1][0] if where else "forward"] += 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        step(batches[0], 0)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for i, b in enumerate(batches[1:], 1):
+            step(b, i)
+    self_us = {e.key: e.self_cpu_time_total for e in prof.key_averages()}
+    total = sum(self_us.values())
+    top = sorted(self_us.items(), key=lambda kv: -kv[1])[:20]
+    return {"op_calls_per_step": sum(calls.values()), "op_calls_by_part": dict(calls.most_common()),
+            "op_self_cpu_share": {k: round(v / total, 4) for k, v in top}}  # fmt: skip
 
 
 def _infer(model, loaded, args, torch) -> float:
@@ -287,6 +333,8 @@ def _spawn(args, tree: str, threads: int, path: Path | None) -> dict | None:
     cmd += [x for s in args.set for x in ("--set", s)]
     cmd += ["--parts"] if args.parts else []
     cmd += ["--flops"] if args.flops else []
+    cmd += ["--ops"] if args.ops else []
+    cmd += ["--compile-pool"] if args.compile_pool else []
     env = dict(os.environ)
     if path is not None:
         env["PYTHONPATH"] = str(path)
@@ -380,6 +428,9 @@ def main(argv=None) -> int:
     ap.add_argument("--infer-frames", type=int, default=8)
     ap.add_argument("--parts", action="store_true", help="time the step by part")
     ap.add_argument("--flops", action="store_true", help="count the step's FLOPs")
+    ap.add_argument("--ops", action="store_true", help="operator calls and shares of the step")
+    ap.add_argument("--compile-pool", action="store_true",
+                    help="torch.compile the RoI voxel-query pooling (inductor)")  # fmt: skip
     ap.add_argument("--cache-dir", type=Path, default=Path("aydiv-data/cache"))
     ap.add_argument("--timeout", type=float, default=1200)
     ap.add_argument("--startup", action="store_true",
