@@ -7,14 +7,20 @@ dataset:
   name: synth
   classes: [VEHICLE, PEDESTRIAN, CYCLIST]
   splits: {train: train, val: val}
-# Training (aydiv train / aydiv infer): the paper's recipe scaled to a laptop batch.
+# Training (aydiv train / aydiv infer): the paper's recipe scaled to a laptop batch, with the
+# schedule synth-tiny measured (two epochs over many fresh frames, lr 0.006 at two frames a
+# step): 3000 steps over 3000 generated frames (generation: about 0.23 s and 1.75 MB a frame,
+# 7 minutes with --workers 2). `aydiv train --preset synth --max-minutes 90 --threads 1`
+# (two such runs side by side on a 2-core machine) sized 3022 steps for the full model and
+# 4200 for LiDAR-only; on 200 val frames of world seed 1 they reached vehicle APH L1 0.72 /
+# 0.75, mAPH L2 0.49 / 0.49 (benchmarks/results/synth-90min-r6.jsonl).
 train:
-  epochs: 30
-  batch_size: 4
-  optimizer: {name: adamw, lr: 0.003, weight_decay: 0.01}
+  epochs: 2
+  batch_size: 2
+  optimizer: {name: adamw, lr: 0.006, weight_decay: 0.01}
   schedule: {name: onecycle, pct_start: 0.4, div_factor: 10, final_div_factor: 10000}
   grad_clip: 10.0
-  val: {every: 5, batch_size: 4}
+  val: {every: 2, batch_size: 4}
 augment:
   # pasted and noised objects only where the front camera cannot see them (never contradicts
   # the image): the sides of the 102 m wide BEV range
@@ -27,7 +33,7 @@ source:
   name: synth
   config:
     seed: 0
-    frames: {train: 400, val: 100}
+    frames: {train: 3000, val: 200}
     frames_per_shard: 50
     world:
       range_m: 75.0
@@ -93,6 +99,12 @@ model:
     cls_fc: [128]
     reg_fc: [128]
     sampler: {rois_per_image: 64}
+    # synth-tiny's scoring (the RoI confidence^0.7 x the RPN's score^0.3, a final NMS per
+    # class): after the 90-minute runs below, on world seed 1 (never used for a choice) mAPH
+    # L2 0.440 -> 0.487 for the full model and 0.440 -> 0.492 for LiDAR-only, vehicle APH
+    # L1 0.660 -> 0.719 and 0.669 -> 0.745 (benchmarks/results/synth-90min-r6.jsonl).
+    rpn_score_weight: 0.3
+    nms_per_class: true
     score_thresh: 0.1
     nms_iou: 0.1
     max_detections: 100
