@@ -100,7 +100,7 @@ model:
     reg_fc: [128]
     sampler: {rois_per_image: 64}
     # synth-tiny's scoring (the RoI confidence^0.7 x the RPN's score^0.3, a final NMS per
-    # class): after the 90-minute runs below, on world seed 1 (never used for a choice) mAPH
+    # class): after the 90-minute runs above, on world seed 1 (never used for a choice) mAPH
     # L2 0.440 -> 0.487 for the full model and 0.440 -> 0.492 for LiDAR-only, vehicle APH
     # L1 0.660 -> 0.719 and 0.669 -> 0.745 (benchmarks/results/synth-90min-r6.jsonl).
     rpn_score_weight: 0.3
