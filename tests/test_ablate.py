@@ -530,8 +530,9 @@ def test_jobs_sigterm_stops_every_child_resumably(tmp_path, cache):
     args = ["-m", "aydiv_cli", "ablate", "--preset", "synth-tiny", "--matrix", matrix, "--out",
             out, "--cache-dir", cache, "--workers", "0", "--jobs", "2",
             *sets(["train.epochs=5"])]  # fmt: skip
-    runs = [out / "a" / "seed-0", out / "b" / "seed-0"]  # 20 steps each: long enough that
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # both are still training at their 2nd
+    # 20 steps per run: both are still training when the signal comes (after 2 steps each)
+    runs = [out / "a" / "seed-0", out / "b" / "seed-0"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     with open(tmp_path / "stderr", "w") as err:
         proc = subprocess.Popen([sys.executable, *map(str, args)], stdout=subprocess.DEVNULL,
                                 stderr=err, env=env)  # fmt: skip
