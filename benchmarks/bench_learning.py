@@ -3,6 +3,7 @@
     python benchmarks/bench_learning.py                        # synth-tiny, full + lidar, seed 0
     python benchmarks/bench_learning.py --preset synth --seeds 0 1 --steps 400 --val-every 1
     python benchmarks/bench_learning.py --from-jsonl benchmarks/results/learning-synth.jsonl
+    python benchmarks/bench_learning.py --from-run full=runs/full0 --from-run lidar=runs/lidar0
 
 For each variant (benchkit.py VARIANTS: `full`, the preset's AYDIV model; `lidar`, image
 backbone, SFFA and roi_fusion off) and training seed (`train.seed`), `aydiv train`'s engine
@@ -16,6 +17,10 @@ standard deviation over the seeds at the last point. The lines go to stdout and 
 the plot (`--out` with .png: mAPH L2 and vehicle APH L1 against steps and minutes, one line
 per variant, the mean over seeds shaded from min to max) is drawn with matplotlib
 (`pip install -e ".[bench]"`). `--from-jsonl FILE` draws FILE's plot again without training.
+
+`--from-run VARIANT=DIR` (repeatable) reads the curves of runs trained elsewhere (e.g. `aydiv
+train --max-minutes` runs side by side) from their metrics.jsonl and preset.yaml (the
+training seed, the preset's name) instead of training, and writes the same lines and plot.
 
 `--world-seed S` sets the synth world seed (`source.config.seed`) and names the dataset
 `<dataset>-world<S>`, so its frames get their own cache.
@@ -58,17 +63,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument(
         "--out",
         default=None,
-        help="results JSONL (default benchmarks/results/learning-<preset>.jsonl)",
+        help="results JSONL (default benchmarks/results/learning-<preset>.jsonl; with "
+        "--from-run, the runs' preset)",
     )
     ap.add_argument("--from-jsonl", default=None, metavar="FILE",
                     help="draw FILE's plot (FILE with .png) and stop")  # fmt: skip
+    ap.add_argument("--from-run", action="append", default=[], metavar="VARIANT=DIR",
+                    help="a run trained elsewhere: read its curves, train nothing")  # fmt: skip
     args = ap.parse_args(argv)
+    for spec in args.from_run:
+        if "=" not in spec or not spec.split("=", 1)[0] or not spec.split("=", 1)[1]:
+            ap.error(f"--from-run {spec!r}: expected VARIANT=DIR")
     unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
     if unknown:
         ap.error(f"--variants: no variant {unknown[0]!r} (known: {', '.join(VARIANTS)})")
     if args.steps is not None and args.steps < 1 or args.val_every < 1:
         ap.error("--steps and --val-every must be at least 1")
-    if args.out is None:
+    if args.out is None and not args.from_run:
         args.out = f"benchmarks/results/learning-{Path(args.preset).stem}.jsonl"
     return args
 
@@ -132,6 +143,28 @@ def train_curve(args, variant: str, seed: int) -> list[dict]:
     for p in points:
         p["run_seconds"] = round(time.perf_counter() - t, 1)
         p["stopped"] = s.stopped
+    return points
+
+
+def run_points(spec: str) -> list[dict]:
+    """The `learning` lines of one `VARIANT=DIR` run trained elsewhere."""
+    import yaml
+
+    variant, run = spec.split("=", 1)
+    run_dir = Path(run)
+    try:
+        preset = yaml.safe_load((run_dir / "preset.yaml").read_text())
+        log = run_dir / "metrics.jsonl"
+        world = preset["source"]["config"].get("seed")
+        base = {"preset": preset["name"], "variant": variant, "seed": preset["train"]["seed"],
+                "world_seed": world}  # fmt: skip
+        points = curve_points(log, base)
+    except OSError as e:
+        raise SystemExit(f"--from-run {run}: cannot read {e.filename} ({e.strerror})") from None
+    except (KeyError, TypeError, ValueError, StopIteration) as e:
+        raise SystemExit(f"--from-run {run}: not a training run's folder ({e!r})") from None
+    if not points:
+        raise SystemExit(f"--from-run {run}: its metrics.jsonl has no validation record")
     return points
 
 
@@ -244,16 +277,23 @@ def run(args) -> tuple[list[dict], Path]:
 
     quiet_library_warnings()
     torch.set_num_threads(args.threads)
+    if args.from_run:
+        found = (p for spec in args.from_run for p in run_points(spec))
+    else:
+        found = (
+            p
+            for variant in args.variants.split(",")
+            for seed in args.seeds
+            for p in train_curve(args, variant, seed)
+        )
     points = []
-    for variant in args.variants.split(","):
-        for seed in args.seeds:
-            for p in train_curve(args, variant, seed):
-                emit(p)
-                points.append(p)
+    for p in found:
+        emit(p)
+        points.append(p)
     lines = [*points, *summaries(points)]
     for s in lines[len(points) :]:
         emit(s)
-    out = Path(args.out)
+    out = Path(args.out or f"benchmarks/results/learning-{points[0]['preset']}.jsonl")
     write_text(out, "".join(json.dumps(r) + "\n" for r in lines))
     return lines, plot(points, out.with_suffix(".png"))
 

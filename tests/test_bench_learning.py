@@ -52,6 +52,15 @@ def test_curve_of_one_variant_and_seed(tmp_path_factory, tmp_path):
     assert summary["mAPH_L2"]["std"] == 0.0
     assert png == out.with_suffix(".png") and cv2.imread(str(png)).shape == (700, 1000, 3)
 
+    # the same run read back as one trained elsewhere: the same points, its seed from preset.yaml
+    again = tmp_path / "again" / "learning.jsonl"
+    B.main(["--from-run", f"lidar={log.parent}", "--out", str(again)])
+    read = [json.loads(x) for x in again.read_text().splitlines()]
+    trained_here = ("run_seconds", "stopped", "threads", "world_seed")
+    strip = [{k: v for k, v in p.items() if k not in trained_here} for p in points]
+    assert [{k: v for k, v in p.items() if k not in trained_here} for p in read[:-1]] == strip
+    assert read[-1] == summary and again.with_suffix(".png").is_file()
+
 
 def _point(variant, seed, steps, minutes, maph, vehicle):
     return {"bench": "learning", "preset": "p", "variant": variant, "seed": seed,
@@ -93,3 +102,11 @@ def test_from_jsonl_bad_files_name_the_line(tmp_path):
         bad.write_text("{}\n")
         B.main(["--from-jsonl", str(bad)])
     assert not (tmp_path / "bad.png").exists()
+
+
+def test_from_run_that_is_not_a_run_folder_says_so(tmp_path):
+    with pytest.raises(SystemExit, match=r"--from-run .*empty: cannot read .*preset.yaml"):
+        B.main(["--from-run", f"full={tmp_path / 'empty'}", "--out", str(tmp_path / "x.jsonl")])
+    with pytest.raises(SystemExit, match=r"2"):  # argparse: VARIANT=DIR expected
+        B.main(["--from-run", "nothing"])
+    assert list(tmp_path.iterdir()) == []

@@ -65,9 +65,9 @@ def frames():
     return list(src.frames("train", "00000", limit=3))[1:]
 
 
-def run_step(combo, frames):
+def run_step(combo, frames, extra=()):
     torch.manual_seed(0)
-    loaded = loader.load("synth-tiny", overrides(*combo))
+    loaded = loader.load("synth-tiny", overrides(*combo) + list(extra))
     det = build_detector(loaded)
     builder = SampleBuilder.for_preset(loaded)
     batch = collate([builder(f) for f in frames])
@@ -94,8 +94,9 @@ def check_step(combo, det, out):
     assert (counts["roi_fusion"] > 0) == (rf != "none")
     assert sum(v for k, v in counts.items() if k != "total") == counts["total"]
     topo = det.topology()
+    sffa = "sffa+camera" if det.cfg.roi_head.camera_grid else "sffa"
     assert topo["roi_head"]["image_mode"] == (
-        None if rf == "none" else ("sffa" if fu == "sffa" else "camera")
+        None if rf == "none" else (sffa if fu == "sffa" else "camera")
     )
     if rf == "vga":
         assert "vga_gate_lidar" in out["stats"]
@@ -131,6 +132,32 @@ def test_vga_gates_lie_strictly_between_zero_and_one(frames):
     assert float(g.min()) > 0 and float(g.max()) < 1
     # the gates do differ between grid points (they are per point, not constants)
     assert float(g.std(dim=(0, 1)).min()) > 0
+
+
+def test_camera_grid_adds_the_sampled_image_maps_beside_pooled_sffa(frames):
+    """camera_grid: the VGA's image grid features are pooled F^SFFA followed by the image
+    maps sampled at the grid points, both trained (gradients into the pool and GCFAT)."""
+    combo = ("gcfat", "sffa", "vga")
+    det, _, out = run_step(combo, frames)
+    plain = det.roi_head.image_grid_channels
+    det, batch, out = run_step(combo, frames, ["model.roi_head.camera_grid=true"])
+    check_step(combo, det, out)
+    head = det.roi_head
+    assert det.topology()["roi_head"]["image_mode"] == "sffa+camera"
+    assert head.image_grid_channels == plain + det.image_backbone.out_channels
+    det.eval()
+    with torch.no_grad():
+        feats = det._features(batch)
+        rois = batch.gt_boxes.clone()
+        args = (rois, feats["levels"], feats["sffa"], feats["image"], batch.cameras)
+        seen = []
+        hook = head.roi_fusion.register_forward_hook(lambda m, i, o: seen.append(i[1]))
+        head(*args)
+        hook.remove()
+    image = seen[0]
+    assert image.shape == (rois.shape[0] * rois.shape[1], head.num_grid, head.image_grid_channels)
+    # the camera part is non-zero for GT boxes in front of the camera
+    assert float(image[..., plain:].abs().sum()) > 0
 
 
 def test_predict_returns_boxes_labels_scores_per_frame(frames):

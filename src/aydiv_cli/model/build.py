@@ -100,20 +100,20 @@ def build_model(cfg: ModelConfig, classes: list[str]) -> Detector:
     rpn = RPNHead(bev.out_channels, len(classes), anchors, cfg.rpn)
 
     rf_stage = cfg.roi_fusion.create("roi_fusion")
-    if not type(rf_stage).uses_image:
-        image_mode, image_channels = None, 0
-    elif fusion is not None:
-        image_mode, image_channels = "sffa", fusion.out_channels
-    else:
-        image_mode, image_channels = "camera", ib.out_channels
+    sffa_channels = camera_channels = 0
+    if type(rf_stage).uses_image:
+        if fusion is not None:
+            sffa_channels = fusion.out_channels
+        if fusion is None or cfg.roi_head.camera_grid:
+            camera_channels = ib.out_channels
     levels = {p.level: ch[p.level - 1] for p in cfg.roi_head.pool_levels}
     roi_head = RoIHead(
         levels,
         len(classes),
         rf_stage,
         cfg.roi_head,
-        image_mode,
-        image_channels,
+        sffa_channels,
+        camera_channels,
         image_stride=ib.stride if ib is not None else 1,
         bn_momentum=cfg.bn_momentum,
     )

@@ -245,6 +245,12 @@ class RoIHeadConfig(_Section):
         min_length=1,
     )
     image_pool: ImagePoolConfig = Field(default_factory=ImagePoolConfig)
+    camera_grid: bool = Field(
+        False,
+        description="with SFFA: the image grid features are pooled F^SFFA and also the image "
+        "maps sampled at the grid points' projections, concatenated (without SFFA they are "
+        "always the sampled maps; no effect where roi_fusion does not read the image)",
+    )
     shared_fc: list[int] = Field(default_factory=lambda: [256, 256], min_length=1)
     cls_fc: list[int] = Field(default_factory=lambda: [256, 256])
     reg_fc: list[int] = Field(default_factory=lambda: [256, 256])

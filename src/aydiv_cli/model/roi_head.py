@@ -4,10 +4,11 @@ Per RoI, g^3 grid points (`roi_grid`) are pooled:
 - LiDAR grid features F_L: a `VoxelQueryPool` per configured 3D-CNN level over its sparse
   voxel features, concatenated;
 - image grid features F_S, when `roi_fusion` uses the image: pooled with the same voxel query
-  from F^SFFA (the fusion stage's image features at the fusion level's voxels), or, with no
-  fusion stage, sampled bilinearly from the image backbone's maps at the grid points'
-  projections (undoing the augmentation recorded in `T_aug_from_ego`), averaged over the
-  cameras that see the point (0 where none does);
+  from F^SFFA (the fusion stage's image features at the fusion level's voxels), and/or
+  (with no fusion stage, or `camera_grid`) sampled bilinearly from the image backbone's
+  maps at the grid points' projections (undoing the augmentation recorded in
+  `T_aug_from_ego`), averaged over the cameras that see the point (0 where none does);
+  with both, the two are concatenated per grid point (pooled F^SFFA first);
 - `roi_fusion` (vga / concat / none) fuses them per grid point.
 
 Then shared FC layers (Linear-BN-ReLU, dropout), a confidence branch and a box branch.
@@ -51,17 +52,19 @@ class RoIHead(nn.Module):
         num_classes: int,
         roi_fusion: RoIFusionStage,
         cfg: RoIHeadConfig,
-        image_mode: str | None,
-        image_channels: int,
+        sffa_channels: int = 0,
+        camera_channels: int = 0,
         image_stride: int = 1,
         bn_momentum: float = 0.01,
     ):
-        """levels: pool level -> its voxel channels; image_mode 'sffa' (pool F^SFFA at the
-        fusion level), 'camera' (sample the image maps) or None (no image grid features)."""
+        """levels: pool level -> its voxel channels; sffa_channels > 0: pool F^SFFA (that
+        many channels) at the grid points; camera_channels > 0: sample the image maps (that
+        many channels) there; both 0: no image grid features."""
         super().__init__()
         self.cfg = cfg
         self.num_classes = num_classes
-        self.image_mode = image_mode
+        sources = [n for n, c in (("sffa", sffa_channels), ("camera", camera_channels)) if c]
+        self.image_mode = "+".join(sources) or None
         self.image_stride = image_stride
         m = bn_momentum
         self.pools = nn.ModuleList()
@@ -74,14 +77,14 @@ class RoIHead(nn.Module):
             lidar_c += pool.out_channels
         self.lidar_channels = lidar_c
         self.image_pool = None
-        if image_mode == "sffa":
+        self.image_grid_channels = camera_channels
+        if sffa_channels:
             ip = cfg.image_pool
             self.image_pool = VoxelQueryPool(
-                image_channels, ip.mlp, ip.query_range, ip.radius, ip.nsample, m
+                sffa_channels, ip.mlp, ip.query_range, ip.radius, ip.nsample, m
             )
-            self.image_grid_channels = self.image_pool.out_channels
-        else:
-            self.image_grid_channels = image_channels if image_mode == "camera" else 0
+            self.image_grid_channels += self.image_pool.out_channels
+        self.sample_camera = camera_channels > 0
         self.roi_fusion: RoIFusion = roi_fusion.build(lidar_c, self.image_grid_channels)
         g = cfg.grid_size
         self.num_grid = g**3
@@ -196,15 +199,15 @@ class RoIHead(nn.Module):
             for pool, lvl in zip(self.pools, self.pool_levels, strict=True)
         ]
         lidar = torch.cat(lidar, -1).view(r, self.num_grid, -1)
-        image = None
-        if self.image_mode == "sffa":
-            image = self.image_pool(image_level, xyz, batch).view(r, self.num_grid, -1)
-        elif self.image_mode == "camera":
+        image = []
+        if self.image_pool is not None:
+            image.append(self.image_pool(image_level, xyz, batch).view(r, self.num_grid, -1))
+        if self.sample_camera:
             feats, _ = sample_image_at_points(
                 xyz, batch, image_features, cameras, self.image_stride
             )
-            image = feats.view(r, self.num_grid, -1)
-        return self.roi_fusion(lidar, image)
+            image.append(feats.view(r, self.num_grid, -1))
+        return self.roi_fusion(lidar, torch.cat(image, -1) if image else None)
 
     def forward(self, rois, levels, image_level=None, image_features=None, cameras=None):
         """rois (B, K, 7) -> cls logits (B, K), box residuals (B, K, 7), extras."""
