@@ -160,6 +160,23 @@ def test_camera_grid_adds_the_sampled_image_maps_beside_pooled_sffa(frames):
     assert float(image[..., plain:].abs().sum()) > 0
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_relu_features_attention_reaches_every_visible_voxel_at_initialisation(frames, seed):
+    """The preset's detector on synth-tiny frames with SFFA's relu_features similarity: no
+    visible voxel starts with zero attention (relu_dot: 86 % of them at seed 0, 4 % at 1)."""
+    loaded = loader.load("synth-tiny", ["model.fusion.config.similarity=relu_features"])
+    torch.manual_seed(seed)
+    det = build_detector(loaded)
+    batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
+    mass = []
+    det.fusion.norm.register_forward_hook(lambda m, i, o: mass.append(i[0].abs().sum(-1)))
+    det.eval()
+    with torch.no_grad():
+        det._features(batch)
+    (m,) = mass
+    assert m.numel() > 100 and int((m == 0).sum()) == 0
+
+
 def test_predict_returns_boxes_labels_scores_per_frame(frames):
     torch.manual_seed(0)
     loaded = loader.load("synth-tiny")

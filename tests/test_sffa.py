@@ -196,3 +196,49 @@ def test_matches_a_direct_implementation_with_heads_and_neighbourhoods():
     ref = m.out(m.norm((a[..., None] * v).sum(1).reshape(6, 16))) * vis[:, None]
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
     assert inside[vis].float().mean() < 1  # some neighbourhood samples fell off an image
+
+
+def test_relu_features_matches_a_direct_implementation():
+    """similarity relu_features: a_j = ReLU(q).ReLU(k_j) / sqrt(d) per head, the rest as before."""
+    from aydiv_cli.model.projection import project_to_cameras, sample_image_features
+
+    m = _sffa(heads=2, neighbourhood=3, mlp=False, similarity="relu_features")
+    xyz, batch = _voxels()
+    feats, image, cams = torch.randn(6, 8), torch.randn(2, 2, 6, 8, 16), _cameras()
+    out, vis = m(feats, xyz, batch, image, cams)
+    uv, _, seen = project_to_cameras(xyz, batch, cams)
+    s = sample_image_features(image, uv, seen, batch, 4, m.offsets)  # (6, 2, 9, 6)
+    pix = uv[:, :, None] + m.offsets
+    inside = ((pix >= -0.5) & (pix < torch.tensor([63.5, 31.5]))).all(-1) & seen[:, :, None]
+    k = (m.k(s) + m.pos).view(6, 18, 2, 8)
+    v = m.v(s).view(6, 18, 2, 8)
+    q = m.q(feats).view(6, 1, 2, 8)
+    a = (q.relu() * k.relu()).sum(-1) / math.sqrt(8) * inside.view(6, 18, 1)
+    ref = m.out(m.norm((a[..., None] * v).sum(1).reshape(6, 16))) * vis[:, None]
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_relu_dot_can_silence_a_voxel_that_relu_features_keeps():
+    """Neighbouring keys share the sign of q.k: with the query's sign flipped relu_dot gives
+    exactly zero features and no gradient to the image; relu_features still attends."""
+    xyz = torch.tensor([[10.0, 0.0, 0.0]])
+    image = torch.randn(2, 2, 6, 1, 1).expand(2, 2, 6, 8, 16)  # one patch: the keys agree
+    base = torch.randn(1, 8)
+    silenced = {}
+    for sim in ("relu_dot", "relu_features"):
+        m = _sffa(mlp=False, similarity=sim)
+        with torch.no_grad():
+            m.q.bias.zero_()
+            m.pos.zero_()
+            m.k.bias.zero_()
+        outs = []
+        for sign in (1.0, -1.0):
+            img = image.clone().requires_grad_(True)
+            out, _ = m(sign * base, xyz, torch.zeros(1, dtype=torch.long), img, _cameras())
+            out.sum().backward()
+            outs.append((float(out.abs().sum()), float(img.grad.abs().sum())))
+        silenced[sim] = [o == 0 and g == 0 for o, g in outs]
+    # q(-x) = -q(x) with the biases at zero: q.k_j changes sign for every key at once, so
+    # one of the two signs silences relu_dot
+    assert any(silenced["relu_dot"]) and not all(silenced["relu_dot"])
+    assert not any(silenced["relu_features"])

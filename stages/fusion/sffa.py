@@ -10,7 +10,9 @@ For each voxel (centre in the augmented ego frame of its sample):
    every camera that sees the centre (`sample_image_features`): T = cameras * K keys;
 3. one-head (configurable) attention with the voxel feature as the query and the gathered
    image features as keys / values, with `ReLU(q k^T / sqrt(d))` in place of the softmax:
-   `F^SFFA = W_o RMSNorm(sum_j ReLU(q k_j / sqrt(d)) v_j)`;
+   `F^SFFA = W_o RMSNorm(sum_j ReLU(q k_j / sqrt(d)) v_j)` (`similarity: relu_dot`), or
+   with the ReLU on the query's and the keys' features, `ReLU(q) ReLU(k_j) / sqrt(d)`
+   (`relu_features`, the ReLU linear attention of EfficientViT);
 4. (`mlp`, default on) the MLP the paper shares with the block after GDA, in that block's
    pre-norm residual form: `F^SFFA + MLP(LN(F^SFFA))` (Linear, GELU, Linear; hidden width
    `mlp_ratio` x out_channels).
@@ -27,9 +29,20 @@ visible voxels are computed, the MLP included). `zero_init` (off by default) sta
 the MLP's last layer at zero, the zero-initialised residual branch of ControlNet / ReZero: at
 step 0 F^SFFA is exactly zero and the detector is the LiDAR-only one, and W_o's gradient
 (the attended features times the upstream gradient) brings the image path in. No gradient
-flows through the projection geometry. "Shares" is read as the same layer form as GCFAT's
-post-GDA MLP, not tied weights: tying would force SFFA's channels to equal an image stage's,
-and that MLP works on image tokens while this one works on voxel-aligned features.
+flows through the projection geometry.
+
+Why `relu_features` exists: the K keys of one voxel are neighbouring samples of one image
+patch, so their `q.k_j` tend to share a sign, and a voxel whose every `q.k_j <= 0` attends
+to nothing (the attended vector is exactly zero: no image information, and no gradient to
+q, k or the image through the ReLU). At initialisation that is 87 % or 10 % of the visible
+voxels of synth-tiny frames (model seeds 0, 1); training silences them: 86 % and 100 %
+after the two seeds of the synth-tiny ablation's full model (1280 steps), so its fusion is
+all but off. `ReLU(q).ReLU(k_j)` is zero only where the two have no positive channel in
+common (none of those voxels at initialisation).
+
+"Shares" is read as the same layer form as GCFAT's post-GDA MLP, not tied weights: tying
+would force SFFA's channels to equal an image stage's, and that MLP works on image tokens
+while this one works on voxel-aligned features.
 """
 
 from __future__ import annotations
@@ -59,6 +72,11 @@ class SFFAConfig(StageConfig):
     heads: int = Field(1, ge=1, description="attention heads (paper: 1)")
     neighbourhood: int = Field(3, ge=1, description="n: n x n image samples per camera")
     spacing: float = Field(1.0, gt=0, description="sample spacing in feature cells")
+    similarity: Literal["relu_dot", "relu_features"] = Field(
+        "relu_dot",
+        description="attention weight of a key: ReLU(q.k / sqrt(d)) (relu_dot) or "
+        "ReLU(q).ReLU(k) / sqrt(d) (relu_features, ReLU linear attention)",
+    )
     normalize: Literal["none", "sum"] = Field(
         "none", description="ReLU weights as they are (paper) or divided by their sum"
     )
@@ -150,11 +168,16 @@ class SFFA(Fusion):
         # sample: q.k_j = (W_k^T q).f_j + q.(b_k + pos_j), sum_j a_j v_j = W_v (sum_j a_j f_j)
         # + b_v sum_j a_j (the same numbers, K * C times fewer projections).
         q = self.q(voxel_features[idx]).view(M, h, d)
-        qk = torch.einsum("mhd,hdc->mhc", q, self.k.weight.view(h, d, -1))
         pos = (self.pos + self.k.bias).view(K, h, d)
-        logits = torch.einsum("mhc,mtc->mht", qk, f)
-        logits = logits + torch.einsum("mhd,khd->mhk", q, pos).repeat(1, 1, C)  # t = c*K + k
-        a = torch.relu(logits * d**-0.5) * inside.view(M, 1, T).to(logits.dtype)
+        if self.cfg.similarity == "relu_dot":
+            qk = torch.einsum("mhd,hdc->mhc", q, self.k.weight.view(h, d, -1))
+            logits = torch.einsum("mhc,mtc->mht", qk, f)
+            logits = logits + torch.einsum("mhd,khd->mhk", q, pos).repeat(1, 1, C)  # t = c*K + k
+            logits = torch.relu(logits)
+        else:  # the keys themselves pass a ReLU, so each key is needed per sample
+            k = torch.einsum("mtc,hdc->mthd", f, self.k.weight.view(h, d, -1)) + pos.repeat(C, 1, 1)
+            logits = torch.einsum("mhd,mthd->mht", torch.relu(q), torch.relu(k))
+        a = logits * d**-0.5 * inside.view(M, 1, T).to(logits.dtype)
         if self.cfg.normalize == "sum":
             a = a / (a.sum(-1, keepdim=True) + self.cfg.eps)
         af = torch.einsum("mht,mtc->mhc", a, f)
