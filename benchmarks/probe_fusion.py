@@ -16,7 +16,10 @@ mode, and one JSON line reports:
   (every ReLU weight 0: no image information and no gradient), and for the others how much
   F^SFFA (W_o's output) varies between voxels: the same ratio as above and the median
   cosine to the mean vector.
-- with `--init`, the same of a freshly initialised model (seed `train.seed`), for contrast.
+- with `--init`, the same of a freshly initialised model (seed `train.seed`), for contrast;
+  with `--gradient`, that fresh model's gradient at step 0 (train mode, one forward and
+  backward of the first two frames): RMS of the loss's gradient at the image backbone's
+  output map and over the backbone's parameters.
 
 A run whose image ratio or F^SFFA ratio is below about 0.05 is fusing a constant: its full
 model cannot beat LiDAR-only however long it trains.
@@ -81,6 +84,31 @@ def probe_model(det, batches) -> dict:
     return out
 
 
+def gradient_at_image(det, batch) -> dict:
+    """Step 0 of a training: RMS gradient of the total loss at the image map and over the
+    image backbone's parameters (None for a model without an image backbone)."""
+    import torch
+
+    if det.image_backbone is None:
+        return {"image_map_grad_rms": None, "image_params_grad_rms": None}
+    kept = {}
+
+    def keep(module, inputs, output):
+        output.retain_grad()
+        kept["map"] = output
+
+    hook = det.image_backbone.register_forward_hook(keep)
+    det.train()
+    try:
+        det(batch)["total"].backward()
+    finally:
+        hook.remove()
+    grads = [p.grad.flatten() for p in det.image_backbone.parameters() if p.grad is not None]
+    rms = lambda t: float(t.pow(2).mean().sqrt())  # noqa: E731
+    return {"image_map_grad_rms": float(f"{rms(kept['map'].grad):.4g}"),
+            "image_params_grad_rms": float(f"{rms(torch.cat(grads)):.4g}")}  # fmt: skip
+
+
 def _r(v):
     return None if v is None else round(v, 4)
 
@@ -126,6 +154,9 @@ def probe_run(run: Path, args) -> dict:
     if args.init:
         torch.manual_seed(loaded.preset.train.seed)
         rec["init"] = probe_model(build_detector(loaded), batches)
+    if args.gradient:
+        torch.manual_seed(loaded.preset.train.seed)
+        rec["init_gradient"] = gradient_at_image(build_detector(loaded), batches[0])
     return rec
 
 
@@ -136,6 +167,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--split", default=None, help="split or role (default: the eval split)")
     ap.add_argument("--frames", type=int, default=8, help="frames to probe (default 8)")
     ap.add_argument("--init", action="store_true", help="also a freshly initialised model")
+    ap.add_argument("--gradient", action="store_true",
+                    help="also the fresh model's step-0 gradient at the image map")  # fmt: skip
     ap.add_argument("--cache-dir", default="aydiv-data/cache")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=None, help="also append the lines to this JSONL file")

@@ -55,3 +55,20 @@ def test_a_folder_that_is_not_a_run_is_one_line(tmp_path, capsys):
     assert e.value.code != 0
     err = capsys.readouterr().err
     assert err.startswith("probe_fusion: error:") and "not an aydiv run directory" in err
+
+
+def test_step_zero_gradient_at_the_image_map():
+    with one_thread():
+        loaded = loader.load("synth-tiny")
+        frames = list(loaded.preset.source.create("source").frames("train", "00000", limit=2))
+        batch = collate([SampleBuilder.for_preset(loaded)(f) for f in frames])
+        torch.manual_seed(0)
+        g = P.gradient_at_image(build_detector(loaded), batch)
+        assert 0 < g["image_map_grad_rms"] < g["image_params_grad_rms"] < 1e3
+        lidar = ["model.image_backbone.name=none", "model.fusion.name=none",
+                 "model.roi_fusion.name=none"]  # fmt: skip
+        det = build_detector(loader.load("synth-tiny", lidar))
+        assert P.gradient_at_image(det, batch) == {
+            "image_map_grad_rms": None,
+            "image_params_grad_rms": None,
+        }
