@@ -177,11 +177,13 @@ def test_the_fusion_level_comes_from_the_stage_config():
         level("model.fusion.config.voxel_level=5")
 
 
-def test_matches_a_direct_implementation_with_heads_and_neighbourhoods():
-    """Projected keys / values per sample, attention per head: the same numbers."""
+@pytest.mark.parametrize("similarity", ["relu_dot", "relu_features"])
+def test_matches_a_direct_implementation_with_heads_and_neighbourhoods(similarity):
+    """Projected keys / values per sample, attention per head: the same numbers; relu_dot
+    a_j = ReLU(q.k_j / sqrt(d)), relu_features a_j = ReLU(q).ReLU(k_j) / sqrt(d)."""
     from aydiv_cli.model.projection import project_to_cameras, sample_image_features
 
-    m = _sffa(heads=2, neighbourhood=3, spacing=0.7, mlp=False)
+    m = _sffa(heads=2, neighbourhood=3, spacing=0.7, mlp=False, similarity=similarity)
     xyz, batch = _voxels()
     feats, image, cams = torch.randn(6, 8), torch.randn(2, 2, 6, 8, 16), _cameras()
     out, vis = m(feats, xyz, batch, image, cams)
@@ -192,30 +194,14 @@ def test_matches_a_direct_implementation_with_heads_and_neighbourhoods():
     k = (m.k(s) + m.pos).view(6, 18, 2, 8)
     v = m.v(s).view(6, 18, 2, 8)
     q = m.q(feats).view(6, 1, 2, 8)
-    a = torch.relu((q * k).sum(-1) / math.sqrt(8)) * inside.view(6, 18, 1)  # (6, 18, 2)
+    if similarity == "relu_dot":
+        a = torch.relu((q * k).sum(-1) / math.sqrt(8))
+    else:
+        a = (q.relu() * k.relu()).sum(-1) / math.sqrt(8)
+    a = a * inside.view(6, 18, 1)  # (6, 18, 2)
     ref = m.out(m.norm((a[..., None] * v).sum(1).reshape(6, 16))) * vis[:, None]
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
     assert inside[vis].float().mean() < 1  # some neighbourhood samples fell off an image
-
-
-def test_relu_features_matches_a_direct_implementation():
-    """similarity relu_features: a_j = ReLU(q).ReLU(k_j) / sqrt(d) per head, the rest as before."""
-    from aydiv_cli.model.projection import project_to_cameras, sample_image_features
-
-    m = _sffa(heads=2, neighbourhood=3, mlp=False, similarity="relu_features")
-    xyz, batch = _voxels()
-    feats, image, cams = torch.randn(6, 8), torch.randn(2, 2, 6, 8, 16), _cameras()
-    out, vis = m(feats, xyz, batch, image, cams)
-    uv, _, seen = project_to_cameras(xyz, batch, cams)
-    s = sample_image_features(image, uv, seen, batch, 4, m.offsets)  # (6, 2, 9, 6)
-    pix = uv[:, :, None] + m.offsets
-    inside = ((pix >= -0.5) & (pix < torch.tensor([63.5, 31.5]))).all(-1) & seen[:, :, None]
-    k = (m.k(s) + m.pos).view(6, 18, 2, 8)
-    v = m.v(s).view(6, 18, 2, 8)
-    q = m.q(feats).view(6, 1, 2, 8)
-    a = (q.relu() * k.relu()).sum(-1) / math.sqrt(8) * inside.view(6, 18, 1)
-    ref = m.out(m.norm((a[..., None] * v).sum(1).reshape(6, 16))) * vis[:, None]
-    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
 
 
 def test_relu_dot_can_silence_a_voxel_that_relu_features_keeps():
