@@ -38,7 +38,9 @@ q, k or the image through the ReLU). At initialisation that is 87 % or 10 % of t
 voxels of synth-tiny frames (model seeds 0, 1); training silences them: 86 % and 100 %
 after the two seeds of the synth-tiny ablation's full model (1280 steps), so its fusion is
 all but off. `ReLU(q).ReLU(k_j)` is zero only where the two have no positive channel in
-common (none of those voxels at initialisation).
+common (none of those voxels at initialisation). It is not the default: on `synth` (two
+seeds, 90 minutes) it scored as `relu_dot` did and one of its runs still ended with a flat
+image map (benchmarks/results/synth-fusion-r7.jsonl).
 
 "Shares" is read as the same layer form as GCFAT's post-GDA MLP, not tied weights: tying
 would force SFFA's channels to equal an image stage's, and that MLP works on image tokens
