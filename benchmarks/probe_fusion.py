@@ -61,8 +61,8 @@ def probe_model(det, batches) -> dict:
             for batch in batches:
                 feats = det._features(batch)
                 if feats["image"] is not None:  # (B, cameras, C, h, w) -> positions x C
-                    im = feats["image"]
-                    maps.append(im.permute(0, 1, 3, 4, 2).reshape(-1, im.shape[2]))
+                    im = feats["image"][batch.cameras.valid]  # not the padded camera slots
+                    maps.append(im.permute(0, 2, 3, 1).reshape(-1, im.shape[1]))
     finally:
         for h in hooks:
             h.remove()
