@@ -138,12 +138,11 @@ def test_camera_grid_adds_the_sampled_image_maps_beside_pooled_sffa(frames):
     """camera_grid: the VGA's image grid features are pooled F^SFFA followed by the image
     maps sampled at the grid points, both trained (gradients into the pool and GCFAT)."""
     combo = ("gcfat", "sffa", "vga")
-    det, _, out = run_step(combo, frames)
-    plain = det.roi_head.image_grid_channels
     det, batch, out = run_step(combo, frames, ["model.roi_head.camera_grid=true"])
     check_step(combo, det, out)
     head = det.roi_head
     assert det.topology()["roi_head"]["image_mode"] == "sffa+camera"
+    plain = head.image_pool.out_channels  # what the VGA reads without camera_grid
     assert head.image_grid_channels == plain + det.image_backbone.out_channels
     det.eval()
     with torch.no_grad():
