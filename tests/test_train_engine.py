@@ -188,6 +188,38 @@ def test_schedules_follow_the_preset(name, tmp_path):
     sched.load_state_dict(torch.load(tmp_path / "s.pt", weights_only=True))
 
 
+@pytest.mark.parametrize("name", ["onecycle", "cosine", "constant"])
+def test_lr_scale_scales_a_module_over_its_whole_schedule(name):
+    from aydiv_cli.train.config import TrainConfig
+    from aydiv_cli.train.optim import base_lr, build_optimizer, build_scheduler, param_groups
+
+    cfg = TrainConfig.model_validate(
+        {"optimizer": {"lr": 0.01, "lr_scale": {"image": 0.1, "image.head": 0.5}},
+         "schedule": {"name": name}}
+    )  # fmt: skip
+    named = [(n, torch.nn.Parameter(torch.zeros(2)))
+             for n in ("image.w", "image.head.w", "images.w", "bev.w")]  # fmt: skip
+    opt = build_optimizer(param_groups(named, cfg), cfg)
+    sched = build_scheduler(opt, cfg, 50)
+    # the longest whole-name prefix wins; "images" is not under "image"
+    members = {g["lr_scale"]: [id(q) for q in g["params"]] for g in opt.param_groups}
+    assert members == {0.1: [id(named[0][1])], 0.5: [id(named[1][1])],
+                       1.0: [id(named[2][1]), id(named[3][1])]}  # fmt: skip
+    for _ in range(50):
+        lrs = {g["lr_scale"]: g["lr"] for g in opt.param_groups}
+        assert lrs[0.1] == pytest.approx(0.1 * lrs[1.0], rel=1e-9)
+        assert lrs[0.5] == pytest.approx(0.5 * lrs[1.0], rel=1e-9)
+        assert base_lr(opt) == pytest.approx(lrs[1.0], rel=1e-9)  # what the logs show
+        opt.step()
+        sched.step()
+
+
+def test_lr_scale_naming_no_parameter_is_refused(micro, tmp_path):
+    with pytest.raises(UsageError, match=r"lr_scale: imgae_backbone names no trainable"):
+        _train(micro, tmp_path / "r", "train.optimizer.lr_scale.imgae_backbone=0.1")
+    assert not (tmp_path / "r" / "checkpoints").exists()
+
+
 def test_ctrl_c_during_validation_leaves_it_pending(micro, tmp_path, monkeypatch):
     import os
     import signal

@@ -14,7 +14,7 @@ depend on how many GPUs run it.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -35,6 +35,12 @@ class OptimizerConfig(_Section):
     weight_decay: float = Field(0.01, ge=0)
     betas: tuple[float, float] = Field(
         (0.9, 0.99), description="Adam betas (beta1 is cycled by the one-cycle schedule)"
+    )
+    lr_scale: dict[str, Annotated[float, Field(gt=0)]] = Field(
+        {},
+        description="learning-rate multiplier by module: a parameter-name prefix of the "
+        "detector (image_backbone, fusion, bev, ...; the longest matching prefix wins) to a "
+        "factor on lr and on its whole schedule; empty: one lr for all, as the paper trains",
     )
 
 

@@ -56,7 +56,7 @@ from aydiv_cli.train import schedule as S
 from aydiv_cli.train.checkpoint_policy import CheckpointPolicy
 from aydiv_cli.train.distributed import DistContext, init_distributed
 from aydiv_cli.train.logging import RunLog
-from aydiv_cli.train.optim import build_optimizer, build_scheduler
+from aydiv_cli.train.optim import build_optimizer, build_scheduler, param_groups
 from aydiv_cli.train.progress import Progress, _Means, _Quiet
 from aydiv_cli.train.validation import Validation
 
@@ -196,8 +196,9 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         if self.cfg.sync_bn and ctx.distributed:
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.module = self.model
-        self.params = [q for q in self.model.parameters() if q.requires_grad]
-        self.optimizer = build_optimizer(self.params, self.cfg)
+        trainable = [(n, q) for n, q in self.model.named_parameters() if q.requires_grad]
+        self.params = [q for _, q in trainable]
+        self.optimizer = build_optimizer(param_groups(trainable, self.cfg), self.cfg)
         self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)  # train.steps or epochs
         self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)

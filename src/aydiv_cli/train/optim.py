@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from aydiv_cli.errors import UsageError
 from aydiv_cli.train.config import TrainConfig
 
 
@@ -38,12 +39,45 @@ AdamW = _eager(torch.optim.AdamW)
 Adam = _eager(torch.optim.Adam)
 
 
+def param_groups(named_params, cfg: TrainConfig) -> list[dict]:
+    """The trainable parameters in one optimiser group per `train.optimizer.lr_scale` factor
+    (the longest matching name prefix wins; a prefix matches whole dotted names only), each
+    group carrying its `lr_scale`. A prefix that names no parameter is a `UsageError`."""
+    scales = cfg.optimizer.lr_scale
+    by_scale: dict[float, list[torch.nn.Parameter]] = {}
+    used: set[str] = set()
+    for name, q in named_params:
+        hits = [k for k in scales if name == k or name.startswith(k + ".")]
+        key = max(hits, key=len) if hits else None
+        used.update(hits)
+        by_scale.setdefault(scales[key] if key else 1.0, []).append(q)
+    unknown = sorted(set(scales) - used)
+    if unknown:
+        raise UsageError(
+            f"train.optimizer.lr_scale: {', '.join(unknown)} names no trainable parameter "
+            "of this model (keys are parameter-name prefixes such as image_backbone or fusion)"
+        )
+    return [{"params": ps, "lr_scale": f} for f, ps in by_scale.items()]
+
+
 def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """`params`: tensors or `param_groups` output; each group's lr is lr x its lr_scale."""
     o = cfg.optimizer
     cls = AdamW if o.name == "adamw" else Adam
+    groups = list(params)
+    if not groups or not isinstance(groups[0], dict):
+        groups = [{"params": groups, "lr_scale": 1.0}]
+    for g in groups:
+        g["lr"] = o.lr * g.setdefault("lr_scale", 1.0)
     # foreach: one multi-tensor update instead of a Python loop over the parameters (the
     # same values; torch defaults to the loop on CPU)
-    return cls(params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, foreach=True)
+    return cls(groups, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, foreach=True)
+
+
+def base_lr(opt: torch.optim.Optimizer) -> float:
+    """The schedule's current lr before any `lr_scale` (what logs and the status line show)."""
+    g = opt.param_groups[0]
+    return g["lr"] / g.get("lr_scale", 1.0)
 
 
 def build_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: int):
@@ -54,7 +88,7 @@ def build_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig, total_steps: i
         mom = s.momentum
         return torch.optim.lr_scheduler.OneCycleLR(
             opt,
-            max_lr=cfg.optimizer.lr,
+            max_lr=[cfg.optimizer.lr * g["lr_scale"] for g in opt.param_groups],
             total_steps=total_steps,
             pct_start=s.pct_start,
             anneal_strategy="cos",

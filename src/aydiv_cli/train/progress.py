@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from aydiv_cli.console import Output
+from aydiv_cli.train.optim import base_lr
 
 
 class _Quiet(Output):
@@ -85,7 +86,7 @@ class Progress:
         if self.log is not None and self.window.count:
             self.log.write(
                 "step", epoch=self.epoch + 1, step=self.step, global_step=self.global_step,
-                lr=self.optimizer.param_groups[0]["lr"],
+                lr=base_lr(self.optimizer),
                 frames_per_s=round(self.window.frames_per_s, 3), **self._split(m),
                 **self._gpu_memory(),
             )  # fmt: skip
@@ -94,5 +95,5 @@ class Progress:
 
     def _status(self) -> str:
         loss = getattr(self, "_last_loss", None)
-        lr = self.optimizer.param_groups[0]["lr"]
+        lr = base_lr(self.optimizer)
         return (f"loss {loss:.3f} " if loss is not None else "") + f"lr {lr:.2e}"
