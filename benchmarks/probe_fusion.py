@@ -143,7 +143,8 @@ def probe_run(run: Path, args) -> dict:
 
     rundir = RunDir.open(run)
     loaded = loader.load_run(rundir)
-    batches = run_batches(loaded, Path(args.cache_dir), args.split, args.frames)
+    cache_dir = args.cache_dir or rundir.recorded_cache_dir() or Path("aydiv-data/cache")
+    batches = run_batches(loaded, Path(cache_dir), args.split, args.frames)
     path = run / "checkpoints" / args.checkpoint
     ckpt = C.read(path)
     det = build_detector(loaded)
@@ -169,7 +170,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--init", action="store_true", help="also a freshly initialised model")
     ap.add_argument("--gradient", action="store_true",
                     help="also the fresh model's step-0 gradient at the image map")  # fmt: skip
-    ap.add_argument("--cache-dir", default="aydiv-data/cache")
+    ap.add_argument("--cache-dir", default=None,
+                    help="frame cache root (default: the one the run trained on, else "
+                    "aydiv-data/cache)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=None, help="also append the lines to this JSONL file")
     args = ap.parse_args(argv)

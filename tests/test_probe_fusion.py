@@ -72,3 +72,19 @@ def test_step_zero_gradient_at_the_image_map():
             "image_map_grad_rms": None,
             "image_params_grad_rms": None,
         }
+
+
+def test_the_cache_defaults_to_the_one_the_run_trained_on(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    run, cache = tmp_path / "run", tmp_path / "elsewhere-cache"
+    run.mkdir()
+    (run / "preset.yaml").write_text(yaml.safe_dump(loader.load("synth-tiny").resolved))
+    (run / "run.json").write_text(json.dumps({"cache_dir": str(cache)}))
+    with pytest.raises(SystemExit) as e:
+        P.main([str(run)])
+    assert e.value.code != 0
+    err = capsys.readouterr().err
+    assert f"not in the cache {cache} " in err  # not aydiv-data/cache of the working directory
