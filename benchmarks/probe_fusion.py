@@ -136,6 +136,8 @@ def run_batches(loaded, cache_dir: Path, split: str | None, frames: int):
 def probe_run(run: Path, args) -> dict:
     import torch
 
+    from aydiv_cli.cli.run_cache import run_cache_dir
+    from aydiv_cli.console import Output
     from aydiv_cli.model import checkpoints as C
     from aydiv_cli.model.build import build_detector
     from aydiv_cli.preset import loader
@@ -143,8 +145,9 @@ def probe_run(run: Path, args) -> dict:
 
     rundir = RunDir.open(run)
     loaded = loader.load_run(rundir)
-    cache_dir = args.cache_dir or rundir.recorded_cache_dir() or Path("aydiv-data/cache")
-    batches = run_batches(loaded, Path(cache_dir), args.split, args.frames)
+    given = Path(args.cache_dir) if args.cache_dir else None
+    cache_dir = run_cache_dir(rundir, given, Output(json_mode=True))  # as aydiv infer --run
+    batches = run_batches(loaded, cache_dir, args.split, args.frames)
     path = run / "checkpoints" / args.checkpoint
     ckpt = C.read(path)
     det = build_detector(loaded)
@@ -171,8 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--gradient", action="store_true",
                     help="also the fresh model's step-0 gradient at the image map")  # fmt: skip
     ap.add_argument("--cache-dir", default=None,
-                    help="frame cache root (default: the one the run trained on, else "
-                    "aydiv-data/cache)")  # fmt: skip
+                    help="frame cache root (default: the one the run trained on, as aydiv "
+                    "infer --run reads it)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=None, help="also append the lines to this JSONL file")
     args = ap.parse_args(argv)

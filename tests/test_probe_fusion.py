@@ -81,6 +81,7 @@ def test_the_cache_defaults_to_the_one_the_run_trained_on(tmp_path, capsys):
 
     run, cache = tmp_path / "run", tmp_path / "elsewhere-cache"
     run.mkdir()
+    cache.mkdir()  # recorded and present, but without the split
     (run / "preset.yaml").write_text(yaml.safe_dump(loader.load("synth-tiny").resolved))
     (run / "run.json").write_text(json.dumps({"cache_dir": str(cache)}))
     with pytest.raises(SystemExit) as e:
@@ -88,3 +89,7 @@ def test_the_cache_defaults_to_the_one_the_run_trained_on(tmp_path, capsys):
     assert e.value.code != 0
     err = capsys.readouterr().err
     assert f"not in the cache {cache} " in err  # not aydiv-data/cache of the working directory
+    cache.rmdir()  # a recorded cache that is gone is named, not replaced by the default
+    with pytest.raises(SystemExit):
+        P.main([str(run)])
+    assert f"the run's cache directory {cache} no longer exists" in capsys.readouterr().err
