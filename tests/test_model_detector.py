@@ -159,6 +159,17 @@ def test_camera_grid_adds_the_sampled_image_maps_beside_pooled_sffa(frames):
     assert float(image[..., plain:].abs().sum()) > 0
 
 
+def test_detach_image_trains_the_image_backbone_through_the_camera_grid_only(frames):
+    """detach_image + camera_grid: every parameter still gets a gradient (GCFAT's through the
+    VGA's sampled maps); without camera_grid the image backbone would get none: refused."""
+    combo = ("gcfat", "sffa", "vga")
+    ov = ["model.fusion.config.detach_image=true", "model.roi_head.camera_grid=true"]
+    det, _, out = run_step(combo, frames, ov)
+    check_step(combo, det, out)
+    with pytest.raises(UsageError, match="detach_image leaves the image backbone"):
+        build_detector(loader.load("synth-tiny", overrides(*combo) + ov[:1]))
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_relu_features_attention_reaches_every_visible_voxel_at_initialisation(frames, seed):
     """The preset's detector on synth-tiny frames with SFFA's relu_features similarity: no

@@ -57,3 +57,27 @@ def test_zero_init_starts_as_zero_and_learns():
     out2, _ = m(feats, xyz, batch, image, _cameras())
     assert (out2[vis].abs().sum(1) > 0).all() and torch.count_nonzero(out2[~vis]) == 0
     assert (out2 - target).square().sum() < (out - target).square().sum()
+
+
+def test_detach_image_stops_the_gradient_at_the_image_maps_only():
+    """detach_image: the same F^SFFA, SFFA's own layers still learn, the image maps get none of
+    SFFA's gradient (without it they do)."""
+    torch.manual_seed(0)
+    plain = _sffa()
+    detached = _sffa(detach_image=True)
+    detached.load_state_dict(plain.state_dict())
+    xyz, batch = _voxels()
+    feats = torch.randn(6, 8)
+    grads = {}
+    for name, m in (("plain", plain), ("detached", detached)):
+        image = torch.randn(2, 2, 6, 8, 16, generator=torch.Generator().manual_seed(1))
+        image.requires_grad_(True)
+        out, vis = m(feats, xyz, batch, image, _cameras())
+        grads[name] = out
+        out.square().sum().backward()
+        assert m.q.weight.grad.abs().sum() > 0 and m.v.weight.grad.abs().sum() > 0
+        assert m.out.weight.grad.abs().sum() > 0
+        grads[name + "_image"] = image.grad
+    torch.testing.assert_close(grads["plain"], grads["detached"])
+    assert grads["plain_image"].abs().sum() > 0
+    assert grads["detached_image"] is None

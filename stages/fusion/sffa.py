@@ -31,6 +31,13 @@ step 0 F^SFFA is exactly zero and the detector is the LiDAR-only one, and W_o's 
 (the attended features times the upstream gradient) brings the image path in. No gradient
 flows through the projection geometry.
 
+`detach_image` (off by default) stops SFFA's gradient at the image maps: SFFA's own layers
+still learn, but the image backbone learns only from what reads the maps directly (the VGA
+with `model.roi_head.camera_grid`). Why it exists: in every trained GCFAT + SFFA run the image
+map flattens to a constant (benchmarks/probe_fusion.py), while without SFFA, trained by the
+VGA's reading alone, it stays alive; at step 0 SFFA's gradient at the map is ten times the
+VGA's.
+
 Why `relu_features` exists: the K keys of one voxel are neighbouring samples of one image
 patch, so their `q.k_j` tend to share a sign, and a voxel whose every `q.k_j <= 0` attends
 to nothing (the attended vector is exactly zero: no image information, and no gradient to
@@ -96,6 +103,11 @@ class SFFAConfig(StageConfig):
         description="W_o (and the MLP's last layer) start at zero: F^SFFA = 0, so fusion starts "
         "as the LiDAR-only model and the image path grows in as W_o learns",
     )
+    detach_image: bool = Field(
+        False,
+        description="read the image maps without sending SFFA's gradient into them (the image "
+        "backbone then learns from the VGA's own reading: needs model.roi_head.camera_grid)",
+    )
 
 
 class RMSNorm(nn.Module):
@@ -158,6 +170,8 @@ class SFFA(Fusion):
         if idx.numel() == 0:
             return out, visible
         uv, seen, bidx = uv[idx], seen[idx], voxel_batch[idx].long()
+        if self.cfg.detach_image:
+            image_features = image_features.detach()
         feats = sample_image_features(image_features, uv, seen, bidx, self.stride, self.offsets)
         M, C, K, _ = feats.shape
         # a key is real where its camera sees the voxel and the sample lies inside the image

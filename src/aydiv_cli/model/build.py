@@ -60,6 +60,12 @@ def check_composition(cfg: ModelConfig, classes: list[str]) -> None:
         )
     if has_fusion and not cfg.fusion_to_bev and not uses_image:
         raise UsageError("F^SFFA is unused: set fusion_to_bev or an image roi_fusion")
+    detached = has_fusion and getattr(cfg.fusion.config, "detach_image", False)
+    if detached and not (uses_image and cfg.roi_head.camera_grid):
+        raise UsageError(
+            "model.fusion.config.detach_image leaves the image backbone without a gradient: "
+            "set model.roi_head.camera_grid=true with an image roi_fusion (vga or concat)"
+        )
 
 
 def build_detector(preset) -> Detector:
