@@ -68,16 +68,15 @@ def test_detach_image_stops_the_gradient_at_the_image_maps_only():
     detached.load_state_dict(plain.state_dict())
     xyz, batch = _voxels()
     feats = torch.randn(6, 8)
-    grads = {}
+    outs, image_grads = {}, {}
     for name, m in (("plain", plain), ("detached", detached)):
         image = torch.randn(2, 2, 6, 8, 16, generator=torch.Generator().manual_seed(1))
         image.requires_grad_(True)
-        out, vis = m(feats, xyz, batch, image, _cameras())
-        grads[name] = out
-        out.square().sum().backward()
+        outs[name], _ = m(feats, xyz, batch, image, _cameras())
+        outs[name].square().sum().backward()
         assert m.q.weight.grad.abs().sum() > 0 and m.v.weight.grad.abs().sum() > 0
         assert m.out.weight.grad.abs().sum() > 0
-        grads[name + "_image"] = image.grad
-    torch.testing.assert_close(grads["plain"], grads["detached"])
-    assert grads["plain_image"].abs().sum() > 0
-    assert grads["detached_image"] is None
+        image_grads[name] = image.grad
+    torch.testing.assert_close(outs["plain"], outs["detached"])
+    assert image_grads["plain"].abs().sum() > 0
+    assert image_grads["detached"] is None

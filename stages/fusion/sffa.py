@@ -33,10 +33,11 @@ flows through the projection geometry.
 
 `detach_image` (off by default) stops SFFA's gradient at the image maps: SFFA's own layers
 still learn, but the image backbone learns only from what reads the maps directly (the VGA
-with `model.roi_head.camera_grid`). Why it exists: in every trained GCFAT + SFFA run the image
-map flattens to a constant (benchmarks/probe_fusion.py), while without SFFA, trained by the
-VGA's reading alone, it stays alive; at step 0 SFFA's gradient at the map is ten times the
-VGA's.
+with `model.roi_head.camera_grid`). Why it exists: in 9 of 12 trained GCFAT + SFFA runs the
+image map flattened to a constant (benchmarks/probe_fusion.py), while without SFFA, trained by
+the VGA's reading alone, it stays alive; at step 0 SFFA's gradient at the map is ten times the
+VGA's. With it the map stays alive (4 `synth` runs), yet the model scored no better at equal
+wall time (benchmarks/results/synth-fusion-r9.jsonl), so it is off by default.
 
 Why `relu_features` exists: the K keys of one voxel are neighbouring samples of one image
 patch, so their `q.k_j` tend to share a sign, and a voxel whose every `q.k_j <= 0` attends
