@@ -57,6 +57,24 @@ def test_resize_depth_min_pools_when_shrinking_and_never_blurs():
     assert big[0, 0] == 5.0 and big[3, 3] == 20.0
 
 
+@pytest.mark.parametrize("size", [(8, 4), (4, 2), (16, 2), (6, 3), (5, 4)])
+def test_resize_depth_is_the_min_of_the_valid_depths_each_pixel_covers(size):
+    """Whole-number factors (block reduction) and fractional ones (scatter) give the same
+    map as taking, per output pixel, the least valid depth of the input pixels whose
+    centres fall in it."""
+    rng = np.random.default_rng(3)
+    d = rng.uniform(1.0, 80.0, (8, 16)).astype(np.float32)
+    d[rng.random(d.shape) < 0.6] = 0.0
+    width, height = size
+    want = np.full((height, width), np.inf, np.float32)
+    for v, u in zip(*np.nonzero(d), strict=True):
+        tv, tu = int((v + 0.5) * height / 8), int((u + 0.5) * width / 16)
+        want[tv, tu] = min(want[tv, tu], d[v, u])
+    want[np.isinf(want)] = 0.0
+    got = resize_depth(d, width, height)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+
+
 def test_samples_keep_labelled_boxes_and_collate_pads(tiny):
     loaded, frames = tiny
     builder = SampleBuilder.for_preset(loaded.preset)
