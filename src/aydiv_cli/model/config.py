@@ -202,6 +202,12 @@ class RoISamplerConfig(_Section):
     bg_thresh: float = Field(0.55, description="3D IoU < this: background")
     hard_bg_lo: float = Field(0.1, description="background split: hard in [lo, bg_thresh)")
     hard_bg_ratio: float = Field(0.8, ge=0, le=1)
+    easy_bg: Literal["uniform", "score"] = Field(
+        "uniform",
+        description="how the easy background (IoU < hard_bg_lo) is drawn: uniform (OpenPCDet), "
+        "or score: the RPN's most confident ones first (mines confident false positives, "
+        "e.g. look-alikes, which have no overlap with any box)",
+    )
     cls_fg_thresh: float = Field(0.75, description="IoU target 1 from here")
     cls_bg_thresh: float = Field(0.25, description="IoU target 0 up to here")
 

@@ -17,7 +17,10 @@ appended to the proposals; the 3D IoU of each RoI with the GT boxes of its class
 `rois_per_image` RoIs are sampled, up to `fg_fraction` foreground (IoU >= fg_thresh), the
 rest background (IoU < bg_thresh), `hard_bg_ratio` of it from [hard_bg_lo, bg_thresh) (at
 most as many draws as there are hard RoIs, a reading: OpenPCDet repeats a few hard RoIs to
-fill the ratio), background drawn with replacement when short.
+fill the ratio), background drawn with replacement when short. The easy background is drawn
+uniformly (OpenPCDet), or with `easy_bg: score` the RPN's highest-scored easy RoIs first: an
+object that only looks like a class (a look-alike the LiDAR cannot tell apart) overlaps no
+box, so uniform draws among the many empty-space RoIs rarely show it to the head.
 Confidence: BCE to clamp((IoU - 0.25) / 0.5, 0, 1) of the RoI with its GT (Voxel R-CNN's
 `roi_iou` target; the paper's "IoU-guided" score). Box: residuals of the GT in the RoI's
 canonical frame (heading flipped into [-pi/2, pi/2]), smooth-L1, plus the corner loss of the
@@ -119,7 +122,7 @@ class RoIHead(nn.Module):
         """Sample `rois_per_image` RoIs per sample with their GT, IoU and masks."""
         sc = self.cfg.sampler
         rois_all, labels_all = proposals["rois"], proposals["labels"]
-        valid_all = proposals["valid"]
+        valid_all, scores_all = proposals["valid"], proposals["scores"]
         b = rois_all.shape[0]
         n = sc.rois_per_image
         n_fg_max = int(round(sc.fg_fraction * n))
@@ -130,6 +133,7 @@ class RoIHead(nn.Module):
             v = valid_all[i]
             rois = torch.cat([rois_all[i][v], gt.to(rois_all.dtype)])
             labels = torch.cat([labels_all[i][v], gl])
+            scores = torch.cat([scores_all[i][v].to(rois.dtype), rois.new_ones(gt.shape[0])])
             if gt.shape[0]:
                 iou = iou3d(rois, gt.to(rois.dtype))
                 iou = torch.where(labels[:, None] == gl[None, :], iou, torch.zeros_like(iou))
@@ -145,7 +149,7 @@ class RoIHead(nn.Module):
             if fg.numel() > 0 and n_bg_avail > 0:
                 n_fg = min(n_fg_max, fg.numel())
                 fg_sel = fg[torch.randperm(fg.numel(), device=fg.device)[:n_fg]]
-                bg_sel = self._sample_bg(hard, easy, n - n_fg, sc.hard_bg_ratio)
+                bg_sel = self._sample_bg(hard, easy, n - n_fg, sc, scores)
             elif fg.numel() > 0:
                 fg_sel = fg[torch.randint(fg.numel(), (n,), device=fg.device)]
                 bg_sel = fg[:0]
@@ -156,8 +160,9 @@ class RoIHead(nn.Module):
                     labels = labels.new_zeros(1)
                     max_iou = rois.new_zeros(1)
                     gt_of = rois.new_zeros(1, 7)
+                    scores = rois.new_zeros(1)
                     easy = torch.zeros(1, dtype=torch.long, device=rois.device)
-                bg_sel = self._sample_bg(hard, easy, n, sc.hard_bg_ratio)
+                bg_sel = self._sample_bg(hard, easy, n, sc, scores)
             sel = torch.cat([fg_sel, bg_sel])
             out["rois"].append(rois[sel])
             out["labels"].append(labels[sel])
@@ -171,17 +176,28 @@ class RoIHead(nn.Module):
         return res
 
     @staticmethod
-    def _sample_bg(hard, easy, k, hard_ratio):
-        """k background indices: `hard_ratio` of them hard (with replacement when short)."""
+    def _sample_bg(hard, easy, k, sc, scores):
+        """k background indices: `hard_bg_ratio` of them hard (with replacement when short),
+        the easy ones uniform or, with `easy_bg: score`, by descending RPN score."""
         dev = hard.device if hard.numel() else easy.device
         if hard.numel() and easy.numel():
-            n_hard = min(int(k * hard_ratio), hard.numel())
-            n_easy = k - n_hard
+            n_hard = min(int(k * sc.hard_bg_ratio), hard.numel())
             h = hard[torch.randint(hard.numel(), (n_hard,), device=dev)]
-            e = easy[torch.randint(easy.numel(), (n_easy,), device=dev)]
-            return torch.cat([h, e])
-        pool = hard if hard.numel() else easy
-        return pool[torch.randint(pool.numel(), (k,), device=dev)]
+            return torch.cat([h, RoIHead._draw_easy(easy, k - n_hard, sc, scores)])
+        if hard.numel():
+            return hard[torch.randint(hard.numel(), (k,), device=dev)]
+        return RoIHead._draw_easy(easy, k, sc, scores)
+
+    @staticmethod
+    def _draw_easy(easy, k, sc, scores):
+        """k easy-background indices: uniform with replacement, or the k best-scored (each
+        once, topped up uniformly when there are fewer than k)."""
+        dev = easy.device
+        if sc.easy_bg == "uniform":
+            return easy[torch.randint(easy.numel(), (k,), device=dev)]
+        top = easy[scores[easy].topk(min(k, easy.numel())).indices]
+        rest = easy[torch.randint(easy.numel(), (k - top.numel(),), device=dev)]
+        return torch.cat([top, rest])
 
     # -- forward ------------------------------------------------------------------------------
 
