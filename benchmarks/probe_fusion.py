@@ -133,25 +133,60 @@ def run_batches(loaded, cache_dir: Path, split: str | None, frames: int):
     return [collate(samples[i : i + 2]) for i in range(0, len(samples), 2)]
 
 
-def probe_run(run: Path, args) -> dict:
-    import torch
-
+def open_run(run: Path, cache_dir: str | None):
+    """A run's (preset, frame cache root): the root `aydiv infer --run` finds unless given."""
     from aydiv_cli.cli.run_cache import run_cache_dir
     from aydiv_cli.console import Output
-    from aydiv_cli.model import checkpoints as C
-    from aydiv_cli.model.build import build_detector
     from aydiv_cli.preset import loader
     from aydiv_cli.rundir import RunDir
 
     rundir = RunDir.open(run)
-    loaded = loader.load_run(rundir)
-    given = Path(args.cache_dir) if args.cache_dir else None
-    cache_dir = run_cache_dir(rundir, given, Output(json_mode=True))  # as aydiv infer --run
-    batches = run_batches(loaded, cache_dir, args.split, args.frames)
-    path = run / "checkpoints" / args.checkpoint
+    given = Path(cache_dir) if cache_dir else None
+    return loader.load_run(rundir), run_cache_dir(rundir, given, Output(json_mode=True))
+
+
+def trained_detector(run: Path, checkpoint: str, loaded):
+    """(checkpoint path, checkpoint, the run's detector with those weights)."""
+    from aydiv_cli.model import checkpoints as C
+    from aydiv_cli.model.build import build_detector
+
+    path = run / "checkpoints" / checkpoint
     ckpt = C.read(path)
     det = build_detector(loaded)
     C.load_model_state(det, ckpt, path, loaded.preset, loaded.preset.model)
+    return path, ckpt, det
+
+
+def emit(name: str, args, probe_one) -> None:
+    """Print `probe_one(run)` per run as a JSON line (one line on stderr and the error's exit
+    code for a user mistake); with `args.out`, append the lines there (atomically)."""
+    from aydiv_cli.errors import AydivError
+
+    lines = []
+    try:
+        for run in args.runs:
+            rec = probe_one(run)
+            print(json.dumps(rec), flush=True)
+            lines.append(rec)
+    except AydivError as e:
+        print(f"{name}: error: {e}", file=sys.stderr)
+        raise SystemExit(e.exit_code) from None
+    if args.out:
+        from aydiv_cli.atomic import write_text
+
+        out = Path(args.out)
+        old = out.read_text() if out.is_file() else ""
+        write_text(out, old + "".join(json.dumps(r) + "\n" for r in lines))
+
+
+def probe_run(run: Path, args) -> dict:
+    import torch
+
+    from aydiv_cli.model.build import build_detector
+
+    loaded, cache_dir = open_run(run, args.cache_dir)
+    batches = run_batches(loaded, cache_dir, args.split, args.frames)
+    path, ckpt, det = trained_detector(run, args.checkpoint, loaded)
     rec = {"bench": "probe-fusion", "run": str(run), "checkpoint": str(path),
            "step": ckpt.get("global_step"), "frames": sum(b.gt_boxes.shape[0] for b in batches),
            **probe_model(det, batches)}  # fmt: skip
@@ -183,24 +218,8 @@ def main(argv: list[str] | None = None) -> None:
         ap.error("--frames must be at least 1")
     import torch
 
-    from aydiv_cli.errors import AydivError
-
     torch.set_num_threads(args.threads)
-    lines = []
-    try:
-        for run in args.runs:
-            rec = probe_run(run, args)
-            print(json.dumps(rec), flush=True)
-            lines.append(rec)
-    except AydivError as e:
-        print(f"probe_fusion: error: {e}", file=sys.stderr)
-        raise SystemExit(e.exit_code) from None
-    if args.out:
-        from aydiv_cli.atomic import write_text
-
-        out = Path(args.out)
-        old = out.read_text() if out.is_file() else ""
-        write_text(out, old + "".join(json.dumps(r) + "\n" for r in lines))
+    emit("probe_fusion", args, lambda run: probe_run(run, args))
 
 
 if __name__ == "__main__":
