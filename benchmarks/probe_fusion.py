@@ -199,27 +199,40 @@ def probe_run(run: Path, args) -> dict:
     return rec
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def run_parser(doc: str, split: str | None, split_help: str, frames: int):
+    """The arguments every run probe takes: runs, checkpoint, split, frames, cache, threads,
+    out."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run directories (aydiv train --out)")
     ap.add_argument("--checkpoint", default="last.pt", help="file in RUN/checkpoints/")
-    ap.add_argument("--split", default=None, help="split or role (default: the eval split)")
-    ap.add_argument("--frames", type=int, default=8, help="frames to probe (default 8)")
-    ap.add_argument("--init", action="store_true", help="also a freshly initialised model")
-    ap.add_argument("--gradient", action="store_true",
-                    help="also the fresh model's step-0 gradient at the image map")  # fmt: skip
+    ap.add_argument("--split", default=split, help=split_help)
+    ap.add_argument("--frames", type=int, default=frames,
+                    help=f"frames to probe (default {frames})")  # fmt: skip
     ap.add_argument("--cache-dir", default=None,
                     help="frame cache root (default: the one the run trained on, as aydiv "
                     "infer --run reads it)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=None, help="also append the lines to this JSONL file")
+    return ap
+
+
+def run_main(name: str, ap, argv, probe_run) -> None:
+    """Parse, check, and `emit` `probe_run(run, args)` for every run."""
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error("--frames must be at least 1")
     import torch
 
     torch.set_num_threads(args.threads)
-    emit("probe_fusion", args, lambda run: probe_run(run, args))
+    emit(name, args, lambda run: probe_run(run, args))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = run_parser(__doc__, None, "split or role (default: the eval split)", 8)
+    ap.add_argument("--init", action="store_true", help="also a freshly initialised model")
+    ap.add_argument("--gradient", action="store_true",
+                    help="also the fresh model's step-0 gradient at the image map")  # fmt: skip
+    run_main("probe_fusion", ap, argv, probe_run)
 
 
 if __name__ == "__main__":

@@ -24,12 +24,11 @@ look-alikes have the shape and reflectivity of the class they mimic).
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from probe_fusion import emit, open_run, trained_detector  # noqa: E402
+from probe_fusion import open_run, run_main, run_parser, trained_detector  # noqa: E402
 
 ON = 0.3  # 3D IoU with a box for a proposal to lie on it
 GOOD = 0.5  # ... and to be a good box of it (the confidences compared)
@@ -172,22 +171,8 @@ def probe_run(run: Path, args) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path, help="run directories (aydiv train --out)")
-    ap.add_argument("--checkpoint", default="last.pt", help="file in RUN/checkpoints/")
-    ap.add_argument("--split", default="train", help="cache split (default train)")
-    ap.add_argument("--frames", type=int, default=40, help="frames to probe (default 40)")
-    ap.add_argument("--cache-dir", default=None,
-                    help="frame cache root (default: the one the run trained on)")  # fmt: skip
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", default=None, help="also append the lines to this JSONL file")
-    args = ap.parse_args(argv)
-    if args.frames < 1:
-        ap.error("--frames must be at least 1")
-    import torch
-
-    torch.set_num_threads(args.threads)
-    emit("probe_sampler", args, lambda run: probe_run(run, args))
+    ap = run_parser(__doc__, "train", "cache split (default train)", 40)
+    run_main("probe_sampler", ap, argv, probe_run)
 
 
 if __name__ == "__main__":
