@@ -86,7 +86,7 @@ def resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
     if width <= w and height <= h and w % width == 0 and h % height == 0:
         # whole-number factors: the same min-pool as below, as a minimum over the fy * fx
         # strided views of the map (a loop over block offsets): 1 ms instead of the scatter's
-        # 14 ms for a 1024x512 map to 512x256
+        # 11 ms for a 1024x512 map to 512x256 (one thread, side by side)
         fy, fx = h // height, w // width
         valid = np.where(depth > 0, depth, np.inf).astype(np.float32, copy=False)
         pooled = np.minimum.reduce([valid[i::fy, j::fx] for i in range(fy) for j in range(fx)])
