@@ -113,12 +113,13 @@ def _r(v):
     return None if v is None else round(v, 4)
 
 
-def run_batches(loaded, cache_dir: Path, split: str | None, frames: int):
-    """Collated batches of two frames: the first `frames` of the run's cached split."""
+def cached_frames(loaded, cache_dir: Path, split: str | None, frames: int):
+    """The first `frames` frames of the run's cached split (a split or role; None: the eval
+    split) and the SampleBuilder for that split."""
     from aydiv_cli import evaluate as M
     from aydiv_cli.cache.reader import open_split
     from aydiv_cli.errors import UsageError
-    from aydiv_cli.model.batch import SampleBuilder, collate
+    from aydiv_cli.model.batch import SampleBuilder
 
     p = loaded.preset
     cache_split = M.resolve_split(loaded, split or p.eval.split)
@@ -129,7 +130,15 @@ def run_batches(loaded, cache_dir: Path, split: str | None, frames: int):
             f"(aydiv convert --preset {p.name} --split {cache_split})"
         )
     builder = SampleBuilder.for_split(loaded, cache_dir, cache_split)
-    samples = [builder(cache[i]) for i in range(min(frames, len(cache)))]
+    return [cache[i] for i in range(min(frames, len(cache)))], builder
+
+
+def run_batches(loaded, cache_dir: Path, split: str | None, frames: int):
+    """Collated batches of two frames: the first `frames` of the run's cached split."""
+    from aydiv_cli.model.batch import collate
+
+    got, builder = cached_frames(loaded, cache_dir, split, frames)
+    samples = [builder(f) for f in got]
     return [collate(samples[i : i + 2]) for i in range(0, len(samples), 2)]
 
 

@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from probe_fusion import open_run, run_main, run_parser, trained_detector  # noqa: E402
+from probe_fusion import cached_frames, open_run, run_main, run_parser, trained_detector  # noqa: E402
 
 ON = 0.3  # 3D IoU with a box for a proposal to lie on it
 GOOD = 0.5  # ... and to be a good box of it (the confidences compared)
@@ -38,18 +38,16 @@ def _r(v):
     return None if v is None else round(float(v), 4)
 
 
-def frames_and_batches(loaded, cache_dir: Path, split: str, frames: int):
-    """`batches_of` the first `frames` frames of a cached split."""
-    from aydiv_cli.cache.reader import open_split
-    from aydiv_cli.errors import UsageError
-    from aydiv_cli.model.batch import SampleBuilder
+def on_boxes(rois, boxes, iou: float):
+    """(R,) bool: the rois (R, 7) with 3D IoU >= `iou` with any of `boxes` (M, 7); all False
+    when there are none."""
+    import torch
 
-    p = loaded.preset
-    cache = open_split(cache_dir, p.dataset.name, split)
-    if cache is None or len(cache) == 0:
-        raise UsageError(f"split {split} of {p.dataset.name} is not in the cache {cache_dir}")
-    builder = SampleBuilder.for_split(loaded, cache_dir, split)
-    return batches_of([cache[i] for i in range(min(frames, len(cache)))], builder)
+    from aydiv_cli.geometry import iou3d
+
+    if not len(boxes) or not len(rois):
+        return torch.zeros(len(rois), dtype=torch.bool)
+    return iou3d(rois.double(), boxes.double()).amax(1) >= iou
 
 
 def batches_of(frames, builder):
@@ -75,8 +73,6 @@ def probe(det, batches) -> dict:
     """Per sampler: look-alike proposals and sampled look-alike RoIs per frame."""
     import torch
 
-    from aydiv_cli.geometry import iou3d
-
     head = det.roi_head
     base = head.cfg
     det.train()
@@ -88,11 +84,10 @@ def probe(det, batches) -> dict:
             feats = det._features(batch)
             proposals = det.rpn.proposals(det.rpn(feats["bev"]), det.cfg.rpn.train)
             for i, look in enumerate(looks):
-                rois = proposals["rois"][i][proposals["valid"][i]].double()
+                rois = proposals["rois"][i][proposals["valid"][i]]
                 scores = proposals["scores"][i][proposals["valid"][i]]
-                gt = batch.gt_boxes[i][batch.gt_labels[i] >= 0].double()
-                on_l = iou3d(rois, look.double()).amax(1) >= ON if len(look) else rois[:, 0] < -1e9
-                on_o = iou3d(rois, gt).amax(1) >= ON if len(gt) else rois[:, 0] < -1e9
+                gt = batch.gt_boxes[i][batch.gt_labels[i] >= 0]
+                on_l, on_o = on_boxes(rois, look, ON), on_boxes(rois, gt, ON)
                 on_look += int(on_l.sum())
                 look_scores += scores[on_l].tolist()
                 obj_scores += scores[on_o].tolist()
@@ -101,14 +96,16 @@ def probe(det, batches) -> dict:
                 sampler = base.sampler.model_copy(update={"easy_bg": mode})
                 head.cfg = base.model_copy(update={"sampler": sampler})
                 torch.manual_seed(step)
-                t = head.sample_targets(proposals, batch.gt_boxes, batch.gt_labels)
-                head.cfg = base
+                try:
+                    t = head.sample_targets(proposals, batch.gt_boxes, batch.gt_labels)
+                finally:
+                    head.cfg = base
                 for i, look in enumerate(looks):
                     easy = t["iou"][i] < base.sampler.hard_bg_lo
                     counts[mode]["sampled_easy"] += int(easy.sum())
-                    if len(look):
-                        on = iou3d(t["rois"][i].double(), look.double()).amax(1) >= ON
-                        counts[mode]["sampled_on_lookalike"] += int(on.sum())
+                    counts[mode]["sampled_on_lookalike"] += int(
+                        on_boxes(t["rois"][i], look, ON).sum()
+                    )
     mean = lambda v: sum(v) / len(v) if v else None  # noqa: E731
     conf_look, conf_obj = confidences(det, batches)
     return {
@@ -130,8 +127,6 @@ def confidences(det, batches):
     """RoI confidences (eval mode, test proposals) on look-alike and on object proposals."""
     import torch
 
-    from aydiv_cli.geometry import iou3d
-
     det.eval()
     look, obj = [], []
     with torch.no_grad():
@@ -144,14 +139,11 @@ def confidences(det, batches):
             conf = torch.sigmoid(cls.float()).reshape(cls.shape[0], -1)
             for i, la in enumerate(looks):
                 v = proposals["valid"][i]
-                rois, c = proposals["rois"][i][v].double(), conf[i][v]
-                gt = batch.gt_boxes[i][batch.gt_labels[i] >= 0].double()
-                if len(la):
-                    look.append(c[iou3d(rois, la.double()).amax(1) >= GOOD])
-                if len(gt):
-                    obj.append(c[iou3d(rois, gt).amax(1) >= GOOD])
-    cat = lambda v: torch.cat(v) if v else torch.zeros(0)  # noqa: E731
-    return cat(look), cat(obj)
+                rois, c = proposals["rois"][i][v], conf[i][v]
+                gt = batch.gt_boxes[i][batch.gt_labels[i] >= 0]
+                look.append(c[on_boxes(rois, la, GOOD)])
+                obj.append(c[on_boxes(rois, gt, GOOD)])
+    return torch.cat(look), torch.cat(obj)
 
 
 def auc(pos, neg):
@@ -164,7 +156,7 @@ def auc(pos, neg):
 
 def probe_run(run: Path, args) -> dict:
     loaded, cache_dir = open_run(run, args.cache_dir)
-    batches = frames_and_batches(loaded, cache_dir, args.split, args.frames)
+    batches = batches_of(*cached_frames(loaded, cache_dir, args.split, args.frames))
     path, ckpt, det = trained_detector(run, args.checkpoint, loaded)
     rec = {"bench": "probe-sampler", "run": str(run), "checkpoint": str(path)}
     return rec | {"step": ckpt.get("global_step"), "split": args.split, **probe(det, batches)}
