@@ -6,10 +6,12 @@ import itertools
 import time
 
 import pytest
-from trainkit import micro_cache, micro_preset
+import torch
+from trainkit import micro_cache, micro_preset, read_jsonl
 
 from aydiv_cli.console import Output
 from aydiv_cli.preset import loader
+from aydiv_cli.rundir import RunDir
 from aydiv_cli.train import schedule as S
 from aydiv_cli.train.config import TrainConfig
 from aydiv_cli.train.engine import TrainOptions, train
@@ -87,3 +89,94 @@ def test_a_fresh_process_counts_its_start_an_old_one_the_command(monkeypatch):
     assert time.perf_counter() - S.command_origin() == pytest.approx(0.0, abs=0.5)
     monkeypatch.setattr(S, "_process_age", lambda: None)
     assert time.perf_counter() - S.command_origin() == pytest.approx(0.0, abs=0.5)
+
+
+@pytest.mark.parametrize("done", [1, 7, 30])
+def test_a_warm_re_size_times_only_the_steps_left(done):
+    """Sizing with `done` steps behind equals sizing from zero with their time unspent."""
+    for s_step, every in itertools.product((0.05, 0.4, 2.0), (0, 1, 3)):
+        cfg = TrainConfig(val={"every": every})
+        fresh = S.Probe(s_step, 0.1, 16, 64, checkpoint_s=0.3, elapsed_s=5.0)
+        warm = S.warm_probe(fresh, s_step, elapsed_s=5.0 + done * s_step)
+        assert warm.setup_s == 0.0 and warm.val_frames == 64
+        n = S.steps_for_budget(cfg, warm, 2.0, done)
+        assert n == max(done + 1, S.steps_for_budget(cfg, fresh, 2.0))
+        assert S.planned_seconds(cfg, warm, n, done) == pytest.approx(
+            S.planned_seconds(cfg, fresh, n)
+        )
+    late = S.Probe(1.0, 0.1, 16, 0, elapsed_s=600.0)  # the budget is already spent
+    assert S.steps_for_budget(TrainConfig(), late, 1.0, done) == done + 1
+
+
+@pytest.fixture()
+def micro_run(tmp_path_factory):
+    return micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
+
+
+def _sized_train(micro_run, out, monkeypatch, new_steps, **kw):
+    """A 6-step run (the micro cache has 4 steps an epoch) whose `--max-minutes` re-size
+    returns `new_steps`; records what the re-size was asked."""
+    preset, cache = micro_run
+    asked = []
+
+    def sized(cfg, probe, minutes, done=0):
+        asked.append((probe, minutes, done))
+        return new_steps
+
+    monkeypatch.setattr(S, "RESIZE_MIN_STEPS", 2)
+    monkeypatch.setattr(S, "steps_for_budget", sized)
+    loaded = loader.load(str(preset), ["train.steps=6", "train.val.every=0"])
+    opts = TrainOptions(out=out, cache_dir=cache, workers=0, json_mode=True, max_minutes=60.0,
+                        budget_probe=S.Probe(9.0, 0.1, 4, 0, setup_s=2.0), **kw)  # fmt: skip
+    return train(loaded, opts, Output(json_mode=True)), loaded, asked
+
+
+def test_the_run_re_sizes_its_schedule_once_from_its_own_step_times(
+    micro_run, tmp_path, monkeypatch
+):
+    s, loaded, asked = _sized_train(micro_run, tmp_path / "r", monkeypatch, 9, max_steps=5)
+    ((probe, minutes, done),) = asked
+    # timed: steps 2 and 3 (the first warms up), so the re-size runs after step 3
+    assert (minutes, done) == (60.0, 3) and probe.setup_s == 0.0
+    assert 0 < probe.s_per_step < 9.0 and probe.elapsed_s > 0
+    (ev,) = [r for r in read_jsonl(tmp_path / "r/metrics.jsonl") if r.get("event") == "resize"]
+    assert (ev["global_step"], ev["timed_steps"]) == (3, 2)
+    assert (ev["total_steps_before"], ev["total_steps"]) == (6, 9)
+    assert ev["s_per_step"] == pytest.approx(probe.s_per_step, abs=1e-4)
+    assert (s.stopped, s.global_step, s.total_steps, s.epochs) == ("max_steps", 5, 9, 3)
+    # the run's preset and checkpoint agree on the new schedule, so --resume continues it
+    run = loader.load_run(RunDir.open(tmp_path / "r"))
+    assert run.preset.train.steps == 9 and run.hash != loaded.hash
+    ck = torch.load(tmp_path / "r/checkpoints/last.pt", weights_only=True)
+    assert ck["preset_hash"] == run.hash and ck["scheduler"]["total_steps"] == 9
+    assert ck["scheduler"]["last_epoch"] == 5
+    resumed = train(run, TrainOptions(out=tmp_path / "r", cache_dir=micro_run[1], workers=0,
+                                      json_mode=True, resume=True, max_minutes=60.0,
+                                      budget_probe=probe), Output(json_mode=True))  # fmt: skip
+    assert (resumed.stopped, resumed.global_step) == ("completed", 9)
+    assert len(asked) == 1  # a resumed run does not re-size again
+    log = read_jsonl(tmp_path / "r/metrics.jsonl")
+    t = loaded.preset.train
+    final = t.optimizer.lr / (t.schedule.div_factor * t.schedule.final_div_factor)
+    lrs = {r["global_step"]: r["lr"] for r in log if r["kind"] == "step"}
+    assert lrs[8] == pytest.approx(final, rel=1e-6)  # the 9-step one-cycle ran to its end
+    ref = torch.optim.lr_scheduler.OneCycleLR(
+        torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0), max_lr=t.optimizer.lr,
+        total_steps=9, pct_start=t.schedule.pct_start, div_factor=t.schedule.div_factor,
+        final_div_factor=t.schedule.final_div_factor, cycle_momentum=False,
+    )  # fmt: skip
+    expected = []
+    for _ in range(8):
+        ref.optimizer.step()
+        ref.step()
+        expected.append(ref.get_last_lr()[0])
+    # from the re-size on, the lr is the 9-step schedule's (before it, the 6-step one's)
+    assert [lrs[k] for k in range(3, 9)] == pytest.approx(expected[2:8], rel=1e-6)
+
+
+def test_a_re_size_within_tolerance_keeps_the_schedule(micro_run, tmp_path, monkeypatch):
+    s, loaded, asked = _sized_train(micro_run, tmp_path / "k", monkeypatch, 6)
+    assert len(asked) == 1 and (s.stopped, s.global_step, s.total_steps) == ("completed", 6, 6)
+    (ev,) = [r for r in read_jsonl(tmp_path / "k/metrics.jsonl") if r.get("event") == "resize"]
+    assert ev["total_steps"] == ev["total_steps_before"] == 6
+    assert loader.load_run(RunDir.open(tmp_path / "k")).hash == loaded.hash

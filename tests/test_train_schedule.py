@@ -71,8 +71,9 @@ def test_the_probe_times_the_run_and_leaves_nothing_behind(micro, tmp_path, monk
     found = []
     probe = S.probe
     monkeypatch.setattr(S, "probe", lambda *a: found.append(probe(*a)) or found[-1])
-    sized = S.size_to_budget(loaded, opts, Output(json_mode=True), 0.5)
+    sized, given = S.size_to_budget(loaded, opts, Output(json_mode=True), 0.5)
     (p,) = found
+    assert given is p  # the trainer re-sizes from it once warm
     assert p.s_per_step > 0 and p.infer_s_per_frame > 0
     assert (p.steps_per_epoch, p.val_frames) == (4, 4)
     assert sized.preset.train.steps == S.steps_for_budget(loaded.preset.train, p, 0.5) >= 1

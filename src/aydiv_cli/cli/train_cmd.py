@@ -172,7 +172,7 @@ def train(
     if max_minutes is not None and not resume:
         from aydiv_cli.train.schedule import size_to_budget
 
-        loaded = size_to_budget(loaded, opts, out, max_minutes)
+        loaded, opts.budget_probe = size_to_budget(loaded, opts, out, max_minutes)
     summary = run_training(loaded, opts, out)
     if summary.rank != 0:
         if summary.stopped == "interrupted":

@@ -82,6 +82,8 @@ class TrainOptions:
     budget_origin: float | None = None
     json_mode: bool = False
     preset_ref: str | None = None
+    #: the probe `--max-minutes` sized train.steps from: the run re-sizes once warm
+    budget_probe: S.Probe | None = None
     #: test hook, called before each step with (rank, global_step, frame ids of this rank)
     on_batch: Callable[[int, int, list[str]], None] | None = None
 
@@ -221,6 +223,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self.nonfinite = 0
         self.skipped = 0
         self.window, self.epoch_means = _Means(), _Means()
+        self.resize_from = None if opts.resume else opts.budget_probe  # re-size once, warm
+        self.timed = [0, 0.0]  # steps timed for the re-size and their seconds
         resume_step = None
         if opts.resume:
             self._restore()
@@ -295,10 +299,12 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         now = time.perf_counter()
                         for means in (self.window, self.epoch_means):
                             means.tick(B, now - t_last)  # reading + computing
-                        t_last = now
                         frames_done += B
                         self.step += 1
                         self.global_step += 1
+                        if self.resize_from is not None:
+                            self._resize_schedule(now - t_last, started)
+                        t_last = now
                         end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
                             self._log_window()
@@ -324,6 +330,49 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                 stopped = self._stop_reason(started) or "interrupted"
                 self._save()
         return self._finish(stopped, started, frames_done)
+
+    def _resize_schedule(self, seconds: float, started: float) -> None:
+        """Once, in the first epoch: re-size the `--max-minutes` schedule from this run's
+        own step times (`seconds`: the step just done; the run's first is not timed). See
+        `schedule`'s docstring."""
+        if self.global_step > 1:
+            self.timed[0] += 1
+            self.timed[1] += seconds
+        n, last = self.timed[0], self.step == self._epoch_len()
+        if n < max(S.RESIZE_MIN_STEPS, round(S.RESIZE_AT * self.total_steps)) and not last:
+            return
+        probe, self.resize_from = self.resize_from, None
+        if n < S.RESIZE_MIN_STEPS or self.opts.max_minutes is None:
+            return  # the first epoch is too short to time
+        origin = started if self.opts.budget_origin is None else self.opts.budget_origin
+        s_step = self.timed[1] / n
+        warm = S.warm_probe(probe, s_step, time.perf_counter() - origin)
+        steps = S.steps_for_budget(self.cfg, warm, self.opts.max_minutes, self.global_step)
+        before = self.total_steps
+        kept = abs(steps - before) < S.RESIZE_TOLERANCE * before
+        if self.log is not None:
+            self.log.write(
+                "event", event="resize", global_step=self.global_step, timed_steps=n,
+                s_per_step=round(s_step, 4), probe_s_per_step=round(probe.s_per_step, 4),
+                total_steps_before=before, total_steps=before if kept else steps,
+            )  # fmt: skip
+        self.out.info(
+            f"  {s_step:.2f} s a step over {n} steps (the probe: {probe.s_per_step:.2f}) -> "
+            + (f"train.steps={before} kept" if kept else f"train.steps={steps} (was {before})")
+        )
+        if kept:
+            return
+        self.loaded = S.with_steps(self.loaded, steps, S.budget_source(self.opts))
+        self.cfg = self.loaded.preset.train
+        self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)
+        self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
+        self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
+        self.scheduler.last_epoch = self.global_step - 1  # the new schedule, at this step
+        with warnings.catch_warnings():  # "scheduler.step() before optimizer.step()"
+            warnings.simplefilter("ignore", UserWarning)
+            self.scheduler.step()
+        if self.ctx.is_main:
+            self.run_dir.write_preset(self.loaded)  # --resume continues the new schedule
 
     def _epoch_len(self) -> int:
         """Steps of the current epoch (the last one of a `train.steps` run may be partial)."""

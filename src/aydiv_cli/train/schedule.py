@@ -10,7 +10,8 @@ the process's start (`command_origin`: a fresh `aydiv train`, its imports includ
 the command's body in an older process (a test running the command in-process). A probe
 builds the run's trainer in a scratch folder under `--out` (timed: the real run builds it
 again), times `PROBE_STEPS` training steps after one warm-up (reading and augmentation
-included), one checkpoint save and one inference batch of the validation split.
+included), one checkpoint save and one inference batch of the validation split (reading
+and building its samples included; the metric is not timed).
 `train.steps` is then the largest n with
 
     elapsed + set-up + n x s_per_step + validations(n) x val frames x s/frame
@@ -22,10 +23,23 @@ for n steps (last.pt and the `checkpoint.every` epoch file at each epoch end, be
 a validation, the final save). The sized value is written into the run's preset (so
 `--resume` continues the same schedule) and `--max-minutes` still stops the run, counted
 from the same origin, if the machine slows down.
+
+The probe's few steps run while the command is still starting (and, for runs started side
+by side, while the others probe): they misjudge the step time both ways on the shared
+2-core machine. Round 11's four 110-minute runs ended 13-26 minutes early where SAFETY
+leaves 11; round 12's first start sized the full model at 3.0-3.3 s a step and then ran
+at 4 s, on course to be cut by the budget before its one-cycle annealed.
+So the trainer re-sizes once, inside the first epoch, before any checkpoint or validation:
+after `RESIZE_AT` of the sized steps (at least `RESIZE_MIN_STEPS` timed, the run's first
+step not counted) it puts its own mean step time into the same formula, with the budget
+spent so far as `elapsed` and only the remaining steps timed, and rebuilds the lr schedule
+for the new length at the current step (inside the warm-up, so the lr barely moves). A
+change under `RESIZE_TOLERANCE` keeps the schedule.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -38,6 +52,9 @@ from aydiv_cli.preset.loader import LoadedPreset
 
 PROBE_STEPS = 3
 SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise)
+RESIZE_AT = 0.05  # share of the sized schedule after which the trainer re-sizes it
+RESIZE_MIN_STEPS = 20  # timed steps a re-size needs
+RESIZE_TOLERANCE = 0.02  # a smaller relative change keeps the schedule
 FRESH_PROCESS_S = 60.0  # a process younger than this at the command's start was started for it
 
 
@@ -92,24 +109,28 @@ def _every(epochs: int, every: int) -> int:
     return epochs // every + (1 if epochs % every else 0)
 
 
-def planned_seconds(cfg, probe: Probe, steps: int) -> float:
-    """Wall seconds the command takes for a `steps` schedule (see the module docstring)."""
+def planned_seconds(cfg, probe: Probe, steps: int, done: int = 0) -> float:
+    """Wall seconds the command takes for a `steps` schedule of which `done` steps (all
+    inside the first epoch: no validation or save yet) are behind it (see the module
+    docstring)."""
     epochs = math.ceil(steps / max(1, probe.steps_per_epoch))
     every = cfg.val.every
     vals = _every(epochs, every) if every and probe.val_frames else 0
     saves = epochs + _every(epochs, max(1, cfg.checkpoint.every)) + vals + 1
-    return (probe.elapsed_s + probe.setup_s + steps * probe.s_per_step
+    return (probe.elapsed_s + probe.setup_s + (steps - done) * probe.s_per_step
             + vals * probe.val_frames * probe.infer_s_per_frame
             + saves * probe.checkpoint_s)  # fmt: skip
 
 
-def steps_for_budget(cfg, probe: Probe, minutes: float) -> int:
-    """The largest `train.steps` whose whole command fits `SAFETY x minutes` (at least 1)."""
+def steps_for_budget(cfg, probe: Probe, minutes: float, done: int = 0) -> int:
+    """The largest `train.steps` whose whole command fits `SAFETY x minutes` (at least
+    `done + 1`: `done` steps of the first epoch are behind the run)."""
     budget = SAFETY * 60.0 * minutes
-    lo, hi = 1, max(1, int(budget / max(probe.s_per_step, 1e-9)))
+    lo = done + 1
+    hi = max(lo, done + int(budget / max(probe.s_per_step, 1e-9)))
     while lo < hi:  # planned_seconds grows with steps: bisect for the last that fits
         mid = (lo + hi + 1) // 2
-        if planned_seconds(cfg, probe, mid) <= budget:
+        if planned_seconds(cfg, probe, mid, done) <= budget:
             lo = mid
         else:
             hi = mid - 1
@@ -160,12 +181,15 @@ def probe(loaded: LoadedPreset, opts, out, origin: float | None = None, clock=ti
         if t.val_cache is not None and len(t.val_cache):
             val_frames = len(t.val_cache)
             k = min(t.cfg.val.batch_size, val_frames)
-            vb = collate([t.val_builder(t.val_cache[j]) for j in range(k)]).to(t.device)
+
+            def val_batch():  # reading and building the samples, as validation does
+                return collate([t.val_builder(t.val_cache[j]) for j in range(k)]).to(t.device)
+
             t.module.eval()
             with torch.no_grad():
-                t.module.predict(vb)  # warm-up
+                t.module.predict(val_batch())  # warm-up
                 start = clock()
-                t.module.predict(vb)
+                t.module.predict(val_batch())
                 infer_s = (clock() - start) / k
         if t.log is not None:
             t.log.close()
@@ -178,15 +202,16 @@ def probe(loaded: LoadedPreset, opts, out, origin: float | None = None, clock=ti
 
 def size_to_budget(
     loaded: LoadedPreset, opts, out, minutes: float, origin: float | None = None
-) -> LoadedPreset:
+) -> tuple[LoadedPreset, Probe | None]:
     """The preset with `train.steps` sized to `minutes` from `origin` (a perf_counter value,
-    default: `opts.budget_origin`; see the module docstring)."""
+    default: `opts.budget_origin`; see the module docstring), and the probe it was sized
+    from (None: not sized), which the trainer re-sizes from once warm."""
     import os
 
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         out.warn(f"--max-minutes {minutes:g} under torchrun: the schedule is not sized, the "
                  "run stops at the budget")  # fmt: skip
-        return loaded
+        return loaded, None
     out.info(f"--max-minutes {minutes:g}: probing {PROBE_STEPS} training steps to size the "
              "schedule")  # fmt: skip
     found = probe(loaded, opts, out, opts.budget_origin if origin is None else origin)
@@ -197,4 +222,15 @@ def size_to_budget(
         f"{found.elapsed_s:.1f} s spent -> train.steps={steps} "
         f"({steps / max(1, found.steps_per_epoch):.1f} epochs)"
     )
-    return with_steps(loaded, steps, f"{opts.preset_ref or 'the preset'} with --max-minutes")
+    return with_steps(loaded, steps, budget_source(opts)), found
+
+
+def budget_source(opts) -> str:
+    """What a budget-sized preset says it came from."""
+    return f"{opts.preset_ref or 'the preset'} with --max-minutes"
+
+
+def warm_probe(probe: Probe, s_per_step: float, elapsed_s: float) -> Probe:
+    """The sizing probe with a run's own mean step time and the budget it has spent (its
+    set-up is behind it)."""
+    return dataclasses.replace(probe, s_per_step=s_per_step, setup_s=0.0, elapsed_s=elapsed_s)
