@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
 import time
 
 import pytest
@@ -180,3 +183,20 @@ def test_a_re_size_within_tolerance_keeps_the_schedule(micro_run, tmp_path, monk
     (ev,) = [r for r in read_jsonl(tmp_path / "k/metrics.jsonl") if r.get("event") == "resize"]
     assert ev["total_steps"] == ev["total_steps_before"] == 6
     assert loader.load_run(RunDir.open(tmp_path / "k")).hash == loaded.hash
+
+
+def test_aydiv_train_max_minutes_sizes_the_run_and_completes(micro_run, tmp_path):
+    """The command end to end: the sized schedule lands in the run's preset and runs to its
+    end (the micro cache's 4-step epochs are too short to time, so no re-size)."""
+    preset, cache = micro_run
+    run = tmp_path / "run"
+    args = ["train", "--preset", preset, "--cache-dir", cache, "--out", run, "--json",
+            "--workers", "0", "--threads", "1", "--max-minutes", "0.3",
+            "--set", "train.val.every=0"]  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "aydiv_cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    steps = loader.load_run(RunDir.open(run)).preset.train.steps
+    assert summary["stopped"] == "completed" and summary["global_step"] == steps >= 1
+    assert not [r for r in read_jsonl(run / "metrics.jsonl") if r.get("event") == "resize"]
