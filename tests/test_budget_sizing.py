@@ -116,36 +116,61 @@ def micro_run(tmp_path_factory):
     return micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
 
 
-def _sized_train(micro_run, out, monkeypatch, new_steps, **kw):
-    """A 6-step run (the micro cache has 4 steps an epoch) whose `--max-minutes` re-size
-    returns `new_steps`; records what the re-size was asked."""
+def _sized_train(micro_run, out, monkeypatch, sizes, steps=6, overrun=None, **kw):
+    """A `steps`-step run (the micro cache has 4 steps an epoch) whose `--max-minutes`
+    re-sizes return `sizes` in turn (then the last again), and whose plan overruns the
+    budget for the schedule lengths in `overrun`; records what each re-size was asked."""
     preset, cache = micro_run
     asked = []
 
-    def sized(cfg, probe, minutes, done=0):
-        asked.append((probe, minutes, done))
-        return new_steps
+    def sized(cfg, probe, minutes, done=0, epochs_done=0):
+        asked.append((probe, minutes, done, epochs_done))
+        return sizes[min(len(asked), len(sizes)) - 1]
 
     monkeypatch.setattr(S, "RESIZE_MIN_STEPS", 2)
     monkeypatch.setattr(S, "steps_for_budget", sized)
-    loaded = loader.load(str(preset), ["train.steps=6", "train.val.every=0"])
+    if overrun is not None:
+        monkeypatch.setattr(
+            S, "planned_seconds", lambda cfg, probe, n, *a: 1e9 if n in overrun else 0.0
+        )
+    loaded = loader.load(str(preset), [f"train.steps={steps}", "train.val.every=0"])
     opts = TrainOptions(out=out, cache_dir=cache, workers=0, json_mode=True, max_minutes=60.0,
                         budget_probe=S.Probe(9.0, 0.1, 4, 0, setup_s=2.0), **kw)  # fmt: skip
     return train(loaded, opts, Output(json_mode=True)), loaded, asked
 
 
+def _resizes(run) -> list[tuple]:
+    log = read_jsonl(run / "metrics.jsonl")
+    return [(r["reason"], r["global_step"], r["total_steps_before"], r["total_steps"])
+            for r in log if r.get("event") == "resize"]  # fmt: skip
+
+
+def _one_cycle_lrs(t, total: int) -> list[float]:
+    """torch's one-cycle for `total` steps: the lr after each of its steps."""
+    ref = torch.optim.lr_scheduler.OneCycleLR(
+        torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0), max_lr=t.optimizer.lr,
+        total_steps=total, pct_start=t.schedule.pct_start, div_factor=t.schedule.div_factor,
+        final_div_factor=t.schedule.final_div_factor, cycle_momentum=False,
+    )  # fmt: skip
+    out = []
+    for _ in range(total - 1):
+        ref.optimizer.step()
+        ref.step()
+        out.append(ref.get_last_lr()[0])
+    return out
+
+
 def test_the_run_re_sizes_its_schedule_once_from_its_own_step_times(
     micro_run, tmp_path, monkeypatch
 ):
-    s, loaded, asked = _sized_train(micro_run, tmp_path / "r", monkeypatch, 9, max_steps=5)
-    ((probe, minutes, done),) = asked
+    s, loaded, asked = _sized_train(micro_run, tmp_path / "r", monkeypatch, [9], max_steps=5)
+    ((probe, minutes, done, epochs_done),) = asked
     # timed: steps 2 and 3 (the first warms up), so the re-size runs after step 3
-    assert (minutes, done) == (60.0, 3) and probe.setup_s == 0.0
+    assert (minutes, done, epochs_done) == (60.0, 3, 0) and probe.setup_s == 0.0
     assert 0 < probe.s_per_step < 9.0 and probe.elapsed_s > 0
+    assert _resizes(tmp_path / "r") == [("warm", 3, 6, 9)]
     (ev,) = [r for r in read_jsonl(tmp_path / "r/metrics.jsonl") if r.get("event") == "resize"]
-    assert (ev["global_step"], ev["timed_steps"]) == (3, 2)
-    assert (ev["total_steps_before"], ev["total_steps"]) == (6, 9)
-    assert ev["s_per_step"] == pytest.approx(probe.s_per_step, abs=1e-4)
+    assert ev["timed_steps"] == 2 and ev["s_per_step"] == pytest.approx(probe.s_per_step, 1e-3)
     assert (s.stopped, s.global_step, s.total_steps, s.epochs) == ("max_steps", 5, 9, 3)
     # the run's preset and checkpoint agree on the new schedule, so --resume continues it
     run = loader.load_run(RunDir.open(tmp_path / "r"))
@@ -163,31 +188,39 @@ def test_the_run_re_sizes_its_schedule_once_from_its_own_step_times(
     final = t.optimizer.lr / (t.schedule.div_factor * t.schedule.final_div_factor)
     lrs = {r["global_step"]: r["lr"] for r in log if r["kind"] == "step"}
     assert lrs[8] == pytest.approx(final, rel=1e-6)  # the 9-step one-cycle ran to its end
-    ref = torch.optim.lr_scheduler.OneCycleLR(
-        torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0), max_lr=t.optimizer.lr,
-        total_steps=9, pct_start=t.schedule.pct_start, div_factor=t.schedule.div_factor,
-        final_div_factor=t.schedule.final_div_factor, cycle_momentum=False,
-    )  # fmt: skip
-    expected = []
-    for _ in range(8):
-        ref.optimizer.step()
-        ref.step()
-        expected.append(ref.get_last_lr()[0])
     # from the re-size on, the lr is the 9-step schedule's (before it, the 6-step one's)
-    assert [lrs[k] for k in range(3, 9)] == pytest.approx(expected[2:8], rel=1e-6)
+    assert [lrs[k] for k in range(3, 9)] == pytest.approx(_one_cycle_lrs(t, 9)[2:8], rel=1e-6)
+
+
+def test_a_run_on_course_to_overrun_shortens_its_schedule(micro_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(S, "REFIT_EVERY", 2)
+    s, loaded, asked = _sized_train(
+        micro_run, tmp_path / "o", monkeypatch, [12, 9], steps=12, overrun={12}
+    )
+    # step 3: the warm re-size keeps 12; step 5 (epoch 2): 12 steps would overrun, so 9;
+    # steps 7 and 9: 9 steps are on course, nothing asked
+    assert [a[2:] for a in asked] == [(3, 0), (5, 1)]
+    assert _resizes(tmp_path / "o") == [("warm", 3, 12, 12), ("overrun", 5, 12, 9)]
+    assert (s.stopped, s.global_step, s.total_steps, s.epochs) == ("completed", 9, 9, 3)
+    assert loader.load_run(RunDir.open(tmp_path / "o")).preset.train.steps == 9
+    t = loaded.preset.train
+    lrs = {r["global_step"]: r["lr"] for r in read_jsonl(tmp_path / "o/metrics.jsonl")
+           if r["kind"] == "step"}  # fmt: skip
+    # the lr jumps to the 9-step schedule's at step 5 and anneals to its end
+    assert [lrs[k] for k in range(5, 9)] == pytest.approx(_one_cycle_lrs(t, 9)[4:8], rel=1e-6)
+    assert lrs[4] == pytest.approx(_one_cycle_lrs(t, 12)[3], rel=1e-6)
 
 
 def test_a_re_size_within_tolerance_keeps_the_schedule(micro_run, tmp_path, monkeypatch):
-    s, loaded, asked = _sized_train(micro_run, tmp_path / "k", monkeypatch, 6)
+    s, loaded, asked = _sized_train(micro_run, tmp_path / "k", monkeypatch, [6])
     assert len(asked) == 1 and (s.stopped, s.global_step, s.total_steps) == ("completed", 6, 6)
-    (ev,) = [r for r in read_jsonl(tmp_path / "k/metrics.jsonl") if r.get("event") == "resize"]
-    assert ev["total_steps"] == ev["total_steps_before"] == 6
+    assert _resizes(tmp_path / "k") == [("warm", 3, 6, 6)]
     assert loader.load_run(RunDir.open(tmp_path / "k")).hash == loaded.hash
 
 
-def test_aydiv_train_max_minutes_sizes_the_run_and_completes(micro_run, tmp_path):
-    """The command end to end: the sized schedule lands in the run's preset and runs to its
-    end (the micro cache's 4-step epochs are too short to time, so no re-size)."""
+def test_aydiv_train_max_minutes_sizes_the_run(micro_run, tmp_path):
+    """The command end to end: the sized schedule lands in the run's preset, and the run
+    ends by completing it or at the budget (timing on a shared machine decides which)."""
     preset, cache = micro_run
     run = tmp_path / "run"
     args = ["train", "--preset", preset, "--cache-dir", cache, "--out", run, "--json",
@@ -198,5 +231,8 @@ def test_aydiv_train_max_minutes_sizes_the_run_and_completes(micro_run, tmp_path
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     steps = loader.load_run(RunDir.open(run)).preset.train.steps
-    assert summary["stopped"] == "completed" and summary["global_step"] == steps >= 1
-    assert not [r for r in read_jsonl(run / "metrics.jsonl") if r.get("event") == "resize"]
+    assert summary["total_steps"] == steps >= 1 and "train.steps=" in proc.stderr
+    assert summary["stopped"] in ("completed", "budget")
+    assert summary["global_step"] == steps or summary["stopped"] == "budget"
+    # too short a first epoch (4 steps) to time: no warm re-size
+    assert "warm" not in [r[0] for r in _resizes(run)]

@@ -223,8 +223,9 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self.nonfinite = 0
         self.skipped = 0
         self.window, self.epoch_means = _Means(), _Means()
-        self.resize_from = None if opts.resume else opts.budget_probe  # re-size once, warm
-        self.timed = [0, 0.0]  # steps timed for the re-size and their seconds
+        self.fit_from = None if opts.resume else opts.budget_probe  # keep inside --max-minutes
+        self.warm_fitted = False  # the first-epoch re-size is behind the run
+        self.timed = [0, 0.0]  # steps timed since the last look at the budget, their seconds
         resume_step = None
         if opts.resume:
             self._restore()
@@ -302,8 +303,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         frames_done += B
                         self.step += 1
                         self.global_step += 1
-                        if self.resize_from is not None:
-                            self._resize_schedule(now - t_last, started)
+                        if self.fit_from is not None:
+                            self._fit_budget(now - t_last, started)
                         t_last = now
                         end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
@@ -331,33 +332,49 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                 self._save()
         return self._finish(stopped, started, frames_done)
 
-    def _resize_schedule(self, seconds: float, started: float) -> None:
-        """Once, in the first epoch: re-size the `--max-minutes` schedule from this run's
-        own step times (`seconds`: the step just done; the run's first is not timed). See
-        `schedule`'s docstring."""
+    def _fit_budget(self, seconds: float, started: float) -> None:
+        """Keep the `--max-minutes` schedule inside the budget from this run's own step
+        times (`seconds`: the step just done; the run's first is not timed): once in the
+        first epoch, re-size it either way; then every `REFIT_EVERY` steps, shorten it if
+        it would overrun. See `schedule`'s docstring."""
         if self.global_step > 1:
             self.timed[0] += 1
             self.timed[1] += seconds
-        n, last = self.timed[0], self.step == self._epoch_len()
-        if n < max(S.RESIZE_MIN_STEPS, round(S.RESIZE_AT * self.total_steps)) and not last:
-            return
-        probe, self.resize_from = self.resize_from, None
-        if n < S.RESIZE_MIN_STEPS or self.opts.max_minutes is None:
-            return  # the first epoch is too short to time
+        n = self.timed[0]
+        if not self.warm_fitted:
+            due = max(S.RESIZE_MIN_STEPS, round(S.RESIZE_AT * self.total_steps))
+            if n < due and self.step < self._epoch_len():
+                return
+            self.warm_fitted = True
+            if n >= S.RESIZE_MIN_STEPS:  # else the first epoch is too short to time
+                self._refit(n, started, warm=True)
+        elif n >= S.REFIT_EVERY:
+            self._refit(n, started, warm=False)
+
+    def _refit(self, n: int, started: float, warm: bool) -> None:
+        """Re-size from the mean of the `n` steps timed since the last look (`warm`: the
+        first-epoch re-size, either way; else only a shortening, if the run would overrun)."""
+        assert self.fit_from is not None and self.opts.max_minutes is not None
         origin = started if self.opts.budget_origin is None else self.opts.budget_origin
-        s_step = self.timed[1] / n
-        warm = S.warm_probe(probe, s_step, time.perf_counter() - origin)
-        steps = S.steps_for_budget(self.cfg, warm, self.opts.max_minutes, self.global_step)
-        before = self.total_steps
-        kept = abs(steps - before) < S.RESIZE_TOLERANCE * before
+        s_step, self.timed = self.timed[1] / n, [0, 0.0]
+        probe = S.warm_probe(self.fit_from, s_step, time.perf_counter() - origin)
+        before, at = self.total_steps, (self.global_step, self.epoch)
+        minutes = self.opts.max_minutes
+        if not warm and S.planned_seconds(self.cfg, probe, before, *at) <= 60.0 * minutes:
+            return  # on course
+        steps = S.steps_for_budget(self.cfg, probe, minutes, *at)
+        kept = abs(steps - before) < S.RESIZE_TOLERANCE * before if warm else steps >= before
         if self.log is not None:
             self.log.write(
-                "event", event="resize", global_step=self.global_step, timed_steps=n,
-                s_per_step=round(s_step, 4), probe_s_per_step=round(probe.s_per_step, 4),
+                "event", event="resize", reason="warm" if warm else "overrun",
+                global_step=self.global_step, timed_steps=n, s_per_step=round(s_step, 4),
+                probe_s_per_step=round(self.fit_from.s_per_step, 4),
                 total_steps_before=before, total_steps=before if kept else steps,
             )  # fmt: skip
+        why = "" if warm else ", on course to overrun the budget"
         self.out.info(
-            f"  {s_step:.2f} s a step over {n} steps (the probe: {probe.s_per_step:.2f}) -> "
+            f"  {s_step:.2f} s a step over {n} steps (the probe: {self.fit_from.s_per_step:.2f}"
+            f"{why}) -> "
             + (f"train.steps={before} kept" if kept else f"train.steps={steps} (was {before})")
         )
         if kept:

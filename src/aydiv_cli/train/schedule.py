@@ -34,7 +34,13 @@ after `RESIZE_AT` of the sized steps (at least `RESIZE_MIN_STEPS` timed, the run
 step not counted) it puts its own mean step time into the same formula, with the budget
 spent so far as `elapsed` and only the remaining steps timed, and rebuilds the lr schedule
 for the new length at the current step (inside the warm-up, so the lr barely moves). A
-change under `RESIZE_TOLERANCE` keeps the schedule.
+change under `RESIZE_TOLERANCE` keeps the schedule. The machine can still slow down later
+(round 12's full model went from 3.2 to 4.3 s a step within 30 minutes, on course to be cut
+at 85 % of its schedule), so every `REFIT_EVERY` steps after that the run projects its end
+from the mean of those steps (validations and saves behind it not counted again); if that
+overruns the budget, the schedule is shortened to fit SAFETY of it again, at the current
+step. The lr then drops to the shorter schedule's value at this step and anneals fully,
+where the budget stop would have cut the one-cycle before its annealing.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ SAFETY = 0.9  # share of the budget the sized schedule plans for (timing noise)
 RESIZE_AT = 0.05  # share of the sized schedule after which the trainer re-sizes it
 RESIZE_MIN_STEPS = 20  # timed steps a re-size needs
 RESIZE_TOLERANCE = 0.02  # a smaller relative change keeps the schedule
+REFIT_EVERY = 50  # steps between the later looks at the budget (shortening only)
 FRESH_PROCESS_S = 60.0  # a process younger than this at the command's start was started for it
 
 
@@ -109,28 +116,32 @@ def _every(epochs: int, every: int) -> int:
     return epochs // every + (1 if epochs % every else 0)
 
 
-def planned_seconds(cfg, probe: Probe, steps: int, done: int = 0) -> float:
-    """Wall seconds the command takes for a `steps` schedule of which `done` steps (all
-    inside the first epoch: no validation or save yet) are behind it (see the module
+def planned_seconds(cfg, probe: Probe, steps: int, done: int = 0, epochs_done: int = 0) -> float:
+    """Wall seconds the command takes for a `steps` schedule of which `done` steps and
+    `epochs_done` whole epochs (their validations and saves) are behind it (see the module
     docstring)."""
     epochs = math.ceil(steps / max(1, probe.steps_per_epoch))
-    every = cfg.val.every
+    every, ck_every = cfg.val.every, max(1, cfg.checkpoint.every)
     vals = _every(epochs, every) if every and probe.val_frames else 0
-    saves = epochs + _every(epochs, max(1, cfg.checkpoint.every)) + vals + 1
+    vals_done = epochs_done // every if every and probe.val_frames else 0
+    saves = epochs + _every(epochs, ck_every) + vals + 1
+    saves_done = epochs_done + epochs_done // ck_every + vals_done
     return (probe.elapsed_s + probe.setup_s + (steps - done) * probe.s_per_step
-            + vals * probe.val_frames * probe.infer_s_per_frame
-            + saves * probe.checkpoint_s)  # fmt: skip
+            + (vals - vals_done) * probe.val_frames * probe.infer_s_per_frame
+            + (saves - saves_done) * probe.checkpoint_s)  # fmt: skip
 
 
-def steps_for_budget(cfg, probe: Probe, minutes: float, done: int = 0) -> int:
-    """The largest `train.steps` whose whole command fits `SAFETY x minutes` (at least
-    `done + 1`: `done` steps of the first epoch are behind the run)."""
-    budget = SAFETY * 60.0 * minutes
+def steps_for_budget(
+    cfg, probe: Probe, minutes: float, done: int = 0, epochs_done: int = 0, safety=SAFETY
+) -> int:
+    """The largest `train.steps` whose whole command fits `safety x minutes` (at least
+    `done + 1`: `done` steps, `epochs_done` of them whole epochs, are behind the run)."""
+    budget = safety * 60.0 * minutes
     lo = done + 1
     hi = max(lo, done + int(budget / max(probe.s_per_step, 1e-9)))
     while lo < hi:  # planned_seconds grows with steps: bisect for the last that fits
         mid = (lo + hi + 1) // 2
-        if planned_seconds(cfg, probe, mid, done) <= budget:
+        if planned_seconds(cfg, probe, mid, done, epochs_done) <= budget:
             lo = mid
         else:
             hi = mid - 1
