@@ -29,6 +29,9 @@ def test_planned_seconds_count_start_up_validations_and_checkpoints():
     # 45 steps = 5 epochs: validations after epochs 2, 4, 5 (3 x 8 x 0.25 s = 6 s);
     # saves: 5 last.pt + epoch files after 3 and 5 + 3 best.pt + the final one = 11 x 0.5 s
     assert S.planned_seconds(cfg, probe, 45) == pytest.approx(10 + 4 + 22.5 + 6 + 5.5)
+    # 25 steps and 2 epochs behind: 20 steps, the validations after epochs 4 and 5, and
+    # 11 - 3 saves (last.pt after epochs 1 and 2, best.pt after 2) are left
+    assert S.planned_seconds(cfg, probe, 45, 25, 2) == pytest.approx(10 + 4 + 10 + 4 + 4)
 
 
 @pytest.mark.parametrize("minutes", [0.5, 2.0, 7.0])
