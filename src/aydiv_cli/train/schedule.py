@@ -131,12 +131,10 @@ def planned_seconds(cfg, probe: Probe, steps: int, done: int = 0, epochs_done: i
             + (saves - saves_done) * probe.checkpoint_s)  # fmt: skip
 
 
-def steps_for_budget(
-    cfg, probe: Probe, minutes: float, done: int = 0, epochs_done: int = 0, safety=SAFETY
-) -> int:
-    """The largest `train.steps` whose whole command fits `safety x minutes` (at least
+def steps_for_budget(cfg, probe: Probe, minutes: float, done: int = 0, epochs_done: int = 0) -> int:
+    """The largest `train.steps` whose whole command fits `SAFETY x minutes` (at least
     `done + 1`: `done` steps, `epochs_done` of them whole epochs, are behind the run)."""
-    budget = safety * 60.0 * minutes
+    budget = SAFETY * 60.0 * minutes
     lo = done + 1
     hi = max(lo, done + int(budget / max(probe.s_per_step, 1e-9)))
     while lo < hi:  # planned_seconds grows with steps: bisect for the last that fits
