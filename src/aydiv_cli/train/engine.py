@@ -201,9 +201,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         trainable = [(n, q) for n, q in self.model.named_parameters() if q.requires_grad]
         self.params = [q for _, q in trainable]
         self.optimizer = build_optimizer(param_groups(trainable, self.cfg), self.cfg)
-        self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)  # train.steps or epochs
-        self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
-        self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
+        self._build_schedule()
         self.precision = amp_policy(self.cfg.amp, self.device)
         self.scaler = self.precision.grad_scaler()
         if ctx.distributed:
@@ -225,7 +223,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self.window, self.epoch_means = _Means(), _Means()
         self.fit_from = None if opts.resume else opts.budget_probe  # keep inside --max-minutes
         self.warm_fitted = False  # the first-epoch re-size is behind the run
-        self.timed = [0, 0.0]  # steps timed since the last look at the budget, their seconds
+        self.timed_steps, self.timed_s = 0, 0.0  # timed since the last look at the budget
         resume_step = None
         if opts.resume:
             self._restore()
@@ -338,9 +336,9 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         first epoch, re-size it either way; then every `REFIT_EVERY` steps, shorten it if
         it would overrun. See `schedule`'s docstring."""
         if self.global_step > 1:
-            self.timed[0] += 1
-            self.timed[1] += seconds
-        n = self.timed[0]
+            self.timed_steps += 1
+            self.timed_s += seconds
+        n = self.timed_steps
         if not self.warm_fitted:
             due = max(S.RESIZE_MIN_STEPS, round(S.RESIZE_AT * self.total_steps))
             if n < due and self.step < self._epoch_len():
@@ -356,7 +354,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         first-epoch re-size, either way; else only a shortening, if the run would overrun)."""
         assert self.fit_from is not None and self.opts.max_minutes is not None
         origin = started if self.opts.budget_origin is None else self.opts.budget_origin
-        s_step, self.timed = self.timed[1] / n, [0, 0.0]
+        s_step = self.timed_s / n
+        self.timed_steps, self.timed_s = 0, 0.0
         probe = S.warm_probe(self.fit_from, s_step, time.perf_counter() - origin)
         before, at = self.total_steps, (self.global_step, self.epoch)
         minutes = self.opts.max_minutes
@@ -381,15 +380,23 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             return
         self.loaded = S.with_steps(self.loaded, steps, S.budget_source(self.opts))
         self.cfg = self.loaded.preset.train
+        self._build_schedule()
+        self.scheduler.last_epoch = self.global_step - 1  # the new schedule, at this step
+        self._step_scheduler()
+        if self.ctx.is_main:
+            self.run_dir.write_preset(self.loaded)  # --resume continues the new schedule
+
+    def _build_schedule(self) -> None:
+        """The run's length (train.steps or epochs) and its lr scheduler, from self.cfg."""
         self.total_steps = S.total_steps(self.cfg, self.steps_per_epoch)
         self.epochs = S.num_epochs(self.cfg, self.steps_per_epoch)
         self.scheduler = build_scheduler(self.optimizer, self.cfg, self.total_steps)
-        self.scheduler.last_epoch = self.global_step - 1  # the new schedule, at this step
+
+    def _step_scheduler(self) -> None:
+        """One scheduler step where no optimiser step preceded it (torch would warn)."""
         with warnings.catch_warnings():  # "scheduler.step() before optimizer.step()"
             warnings.simplefilter("ignore", UserWarning)
             self.scheduler.step()
-        if self.ctx.is_main:
-            self.run_dir.write_preset(self.loaded)  # --resume continues the new schedule
 
     def _epoch_len(self) -> int:
         """Steps of the current epoch (the last one of a `train.steps` run may be partial)."""
@@ -446,9 +453,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             self._skip(terms, batch.frame_ids, "loss" if not all_loss_finite else "gradient")
             if self.scaler is not None:
                 self.scaler.update()
-            with warnings.catch_warnings():  # "scheduler.step() before optimizer.step()"
-                warnings.simplefilter("ignore", UserWarning)
-                self.scheduler.step()
+            self._step_scheduler()
             return
         else:
             if self.scaler is not None:
