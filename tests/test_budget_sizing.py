@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import subprocess
@@ -12,7 +13,8 @@ import pytest
 import torch
 from trainkit import micro_cache, micro_preset, read_jsonl
 
-from aydiv_cli.console import Output
+from aydiv_cli.console import Bar, Output
+from aydiv_cli.plain_progress import ProgressLines
 from aydiv_cli.preset import loader
 from aydiv_cli.rundir import RunDir
 from aydiv_cli.train import schedule as S
@@ -212,6 +214,47 @@ def test_a_run_on_course_to_overrun_shortens_its_schedule(micro_run, tmp_path, m
     # the lr jumps to the 9-step schedule's at step 5 and anneals to its end
     assert [lrs[k] for k in range(5, 9)] == pytest.approx(_one_cycle_lrs(t, 9)[4:8], rel=1e-6)
     assert lrs[4] == pytest.approx(_one_cycle_lrs(t, 12)[3], rel=1e-6)
+
+
+class _BarsOutput(Output):
+    """JSON-mode output that keeps each progress bar's plain lines, to read them after."""
+
+    def __init__(self):
+        super().__init__(json_mode=True)
+        self.bars: list[ProgressLines] = []
+
+    @contextlib.contextmanager
+    def progress(self, description, total, unit="it"):
+        lines = ProgressLines(description, total, unit, 0.0, lambda _: None)
+        self.bars.append(lines)
+        yield Bar(None, lines=lines)
+
+
+def test_a_shortened_schedule_re_titles_and_re_totals_its_epoch_bar(
+    micro_run, tmp_path, monkeypatch
+):
+    """After a re-size the bar counts to the new epoch end (its ETA with it), not the old."""
+    monkeypatch.setattr(S, "REFIT_EVERY", 2)
+    preset, cache = micro_run
+    monkeypatch.setattr(S, "RESIZE_MIN_STEPS", 2)
+    sizes = iter([12, 6])
+    monkeypatch.setattr(S, "steps_for_budget", lambda *a, **k: next(sizes))
+    monkeypatch.setattr(S, "planned_seconds", lambda cfg, probe, n, *a: 1e9 if n == 12 else 0.0)
+    loaded = loader.load(str(preset), ["train.steps=12", "train.val.every=0"])
+    out = _BarsOutput()
+    probe = S.Probe(9.0, 0.1, 4, 0, setup_s=2.0)
+    opts = TrainOptions(out=tmp_path / "b", cache_dir=cache, workers=0, json_mode=True,
+                        max_minutes=60.0, budget_probe=probe)  # fmt: skip
+    s = train(loaded, opts, out)
+    assert _resizes(tmp_path / "b") == [("warm", 3, 12, 12), ("overrun", 5, 12, 6)]
+    assert (s.stopped, s.global_step, s.epochs) == ("completed", 6, 2)
+    b = loaded.preset.train.batch_size
+    # epoch 1 (4 steps) opened as 1 of 3; epoch 2, cut to 2 steps at its first, ends as 2 of 2
+    epochs = [x for x in out.bars if x.description.startswith("epoch")]  # (not the gt database)
+    assert [(x.description, x.total, x.count) for x in epochs] == [
+        ("epoch 1/3", 4 * b, 4 * b),
+        ("epoch 2/2", 2 * b, 2 * b),
+    ]
 
 
 def test_a_re_size_within_tolerance_keeps_the_schedule(micro_run, tmp_path, monkeypatch):

@@ -59,10 +59,13 @@ class Bar:
             self._lines.advance(self.count, fields.get("status"))
 
     def update(self, **fields) -> None:
+        """Change the bar's `status`, `total` or `description` (e.g. a re-sized schedule)."""
         if self._progress is not None:
             self._progress.update(self._task, **fields)
-        if self._lines is not None and "status" in fields:
-            self._lines.status = fields["status"]
+        if self._lines is not None:
+            for name in ("status", "total", "description"):
+                if name in fields:
+                    setattr(self._lines, name, fields[name])
 
     @property
     def seconds(self) -> float:

@@ -291,7 +291,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                     prefetch_factor=2 if self.opts.workers else None,
                 )
                 title = f"epoch {self.epoch + 1}/{self.epochs}"
-                with out.progress(title, (self._epoch_len() - self.step) * B, "frames") as bar:
+                first = self.step  # of this bar: a resumed epoch starts inside
+                with out.progress(title, (self._epoch_len() - first) * B, "frames") as bar:
                     t_last = time.perf_counter()
                     for batch in loader:
                         self._train_step(batch)
@@ -301,8 +302,11 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         frames_done += B
                         self.step += 1
                         self.global_step += 1
-                        if self.fit_from is not None:
-                            self._fit_budget(now - t_last, started)
+                        if self.fit_from is not None and self._fit_budget(now - t_last, started):
+                            bar.update(  # the re-sized schedule's epoch count and length
+                                description=f"epoch {self.epoch + 1}/{self.epochs}",
+                                total=(self._epoch_len() - first) * B,
+                            )
                         t_last = now
                         end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
@@ -330,11 +334,11 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                 self._save()
         return self._finish(stopped, started, frames_done)
 
-    def _fit_budget(self, seconds: float, started: float) -> None:
+    def _fit_budget(self, seconds: float, started: float) -> bool:
         """Keep the `--max-minutes` schedule inside the budget from this run's own step
         times (`seconds`: the step just done; the run's first is not timed): once in the
         first epoch, re-size it either way; then every `REFIT_EVERY` steps, shorten it if
-        it would overrun. See `schedule`'s docstring."""
+        it would overrun. See `schedule`'s docstring. True when the schedule changed."""
         if self.global_step > 1:
             self.timed_steps += 1
             self.timed_s += seconds
@@ -342,16 +346,18 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         if not self.warm_fitted:
             due = max(S.RESIZE_MIN_STEPS, round(S.RESIZE_AT * self.total_steps))
             if n < due and self.step < self._epoch_len():
-                return
+                return False
             self.warm_fitted = True
             if n >= S.RESIZE_MIN_STEPS:  # else the first epoch is too short to time
-                self._refit(n, started, warm=True)
+                return self._refit(n, started, warm=True)
         elif n >= S.REFIT_EVERY:
-            self._refit(n, started, warm=False)
+            return self._refit(n, started, warm=False)
+        return False
 
-    def _refit(self, n: int, started: float, warm: bool) -> None:
+    def _refit(self, n: int, started: float, warm: bool) -> bool:
         """Re-size from the mean of the `n` steps timed since the last look (`warm`: the
-        first-epoch re-size, either way; else only a shortening, if the run would overrun)."""
+        first-epoch re-size, either way; else only a shortening, if the run would overrun).
+        True when the schedule changed."""
         assert self.fit_from is not None and self.opts.max_minutes is not None
         origin = started if self.opts.budget_origin is None else self.opts.budget_origin
         s_step = self.timed_s / n
@@ -360,7 +366,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         before, at = self.total_steps, (self.global_step, self.epoch)
         minutes = self.opts.max_minutes
         if not warm and S.planned_seconds(self.cfg, probe, before, *at) <= 60.0 * minutes:
-            return  # on course
+            return False  # on course
         steps = S.steps_for_budget(self.cfg, probe, minutes, *at)
         kept = abs(steps - before) < S.RESIZE_TOLERANCE * before if warm else steps >= before
         if self.log is not None:
@@ -377,7 +383,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
             + (f"train.steps={before} kept" if kept else f"train.steps={steps} (was {before})")
         )
         if kept:
-            return
+            return False
         self.loaded = S.with_steps(self.loaded, steps, S.budget_source(self.opts))
         self.cfg = self.loaded.preset.train
         self._build_schedule()
@@ -385,6 +391,7 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self._step_scheduler()
         if self.ctx.is_main:
             self.run_dir.write_preset(self.loaded)  # --resume continues the new schedule
+        return True
 
     def _build_schedule(self) -> None:
         """The run's length (train.steps or epochs) and its lr scheduler, from self.cfg."""
