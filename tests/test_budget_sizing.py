@@ -216,6 +216,17 @@ def test_a_run_on_course_to_overrun_shortens_its_schedule(micro_run, tmp_path, m
     assert lrs[4] == pytest.approx(_one_cycle_lrs(t, 12)[3], rel=1e-6)
 
 
+def test_a_probe_without_a_budget_leaves_the_schedule_alone(micro_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(S, "RESIZE_MIN_STEPS", 2)  # a re-size would be due after step 3
+    preset, cache = micro_run
+    loaded = loader.load(str(preset), ["train.steps=6", "train.val.every=0"])
+    opts = TrainOptions(out=tmp_path / "n", cache_dir=cache, workers=0, json_mode=True,
+                        budget_probe=S.Probe(9.0, 0.1, 4, 0, setup_s=2.0))  # fmt: skip
+    s = train(loaded, opts, Output(json_mode=True))
+    assert (s.stopped, s.global_step, s.total_steps) == ("completed", 6, 6)
+    assert _resizes(tmp_path / "n") == []
+
+
 class _BarsOutput(Output):
     """JSON-mode output that keeps each progress bar's plain lines, to read them after."""
 

@@ -82,7 +82,8 @@ class TrainOptions:
     budget_origin: float | None = None
     json_mode: bool = False
     preset_ref: str | None = None
-    #: the probe `--max-minutes` sized train.steps from: the run re-sizes once warm
+    #: the probe `--max-minutes` sized train.steps from: the run re-sizes once warm, then
+    #: shortens its schedule should it overrun
     budget_probe: S.Probe | None = None
     #: test hook, called before each step with (rank, global_step, frame ids of this rank)
     on_batch: Callable[[int, int, list[str]], None] | None = None
@@ -221,7 +222,9 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         self.nonfinite = 0
         self.skipped = 0
         self.window, self.epoch_means = _Means(), _Means()
-        self.fit_from = None if opts.resume else opts.budget_probe  # keep inside --max-minutes
+        # keep inside --max-minutes (a probe without a budget has nothing to fit)
+        fits = not opts.resume and opts.max_minutes is not None
+        self.fit_from = opts.budget_probe if fits else None
         self.warm_fitted = False  # the first-epoch re-size is behind the run
         self.timed_steps, self.timed_s = 0, 0.0  # timed since the last look at the budget
         resume_step = None
