@@ -293,9 +293,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                     pin_memory=self.device.type == "cuda",
                     prefetch_factor=2 if self.opts.workers else None,
                 )
-                title = f"epoch {self.epoch + 1}/{self.epochs}"
                 first = self.step  # of this bar: a resumed epoch starts inside
-                with out.progress(title, (self._epoch_len() - first) * B, "frames") as bar:
+                with out.progress(*self._epoch_bar(first), "frames") as bar:
                     t_last = time.perf_counter()
                     for batch in loader:
                         self._train_step(batch)
@@ -306,10 +305,8 @@ class Trainer(CheckpointPolicy, Validation, Progress):
                         self.step += 1
                         self.global_step += 1
                         if self.fit_from is not None and self._fit_budget(now - t_last, started):
-                            bar.update(  # the re-sized schedule's epoch count and length
-                                description=f"epoch {self.epoch + 1}/{self.epochs}",
-                                total=(self._epoch_len() - first) * B,
-                            )
+                            title, total = self._epoch_bar(first)  # the re-sized schedule's
+                            bar.update(description=title, total=total)
                         t_last = now
                         end_of_epoch = self.step == self._epoch_len()
                         if self.global_step % cfg.log_every == 0 or end_of_epoch:
@@ -407,6 +404,11 @@ class Trainer(CheckpointPolicy, Validation, Progress):
         with warnings.catch_warnings():  # "scheduler.step() before optimizer.step()"
             warnings.simplefilter("ignore", UserWarning)
             self.scheduler.step()
+
+    def _epoch_bar(self, first: int) -> tuple[str, int]:
+        """The epoch's progress title and the frames from its step `first` to its end."""
+        frames = (self._epoch_len() - first) * self.cfg.batch_size
+        return f"epoch {self.epoch + 1}/{self.epochs}", frames
 
     def _epoch_len(self) -> int:
         """Steps of the current epoch (the last one of a `train.steps` run may be partial)."""
