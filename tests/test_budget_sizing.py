@@ -121,10 +121,11 @@ def micro_run(tmp_path_factory):
     return micro_preset(tmp_path_factory), micro_cache(tmp_path_factory)
 
 
-def _sized_train(micro_run, out, monkeypatch, sizes, steps=6, overrun=None, **kw):
+def _sized_train(micro_run, out, monkeypatch, sizes, steps=6, overrun=None, output=None, **kw):
     """A `steps`-step run (the micro cache has 4 steps an epoch) whose `--max-minutes`
     re-sizes return `sizes` in turn (then the last again), and whose plan overruns the
-    budget for the schedule lengths in `overrun`; records what each re-size was asked."""
+    budget for the schedule lengths in `overrun`; records what each re-size was asked.
+    `output`: the run's Output (default: JSON mode)."""
     preset, cache = micro_run
     asked = []
 
@@ -141,7 +142,7 @@ def _sized_train(micro_run, out, monkeypatch, sizes, steps=6, overrun=None, **kw
     loaded = loader.load(str(preset), [f"train.steps={steps}", "train.val.every=0"])
     opts = TrainOptions(out=out, cache_dir=cache, workers=0, json_mode=True, max_minutes=60.0,
                         budget_probe=S.Probe(9.0, 0.1, 4, 0, setup_s=2.0), **kw)  # fmt: skip
-    return train(loaded, opts, Output(json_mode=True)), loaded, asked
+    return train(loaded, opts, output or Output(json_mode=True)), loaded, asked
 
 
 def _resizes(run) -> list[tuple]:
@@ -246,17 +247,10 @@ def test_a_shortened_schedule_re_titles_and_re_totals_its_epoch_bar(
 ):
     """After a re-size the bar counts to the new epoch end (its ETA with it), not the old."""
     monkeypatch.setattr(S, "REFIT_EVERY", 2)
-    preset, cache = micro_run
-    monkeypatch.setattr(S, "RESIZE_MIN_STEPS", 2)
-    sizes = iter([12, 6])
-    monkeypatch.setattr(S, "steps_for_budget", lambda *a, **k: next(sizes))
-    monkeypatch.setattr(S, "planned_seconds", lambda cfg, probe, n, *a: 1e9 if n == 12 else 0.0)
-    loaded = loader.load(str(preset), ["train.steps=12", "train.val.every=0"])
     out = _BarsOutput()
-    probe = S.Probe(9.0, 0.1, 4, 0, setup_s=2.0)
-    opts = TrainOptions(out=tmp_path / "b", cache_dir=cache, workers=0, json_mode=True,
-                        max_minutes=60.0, budget_probe=probe)  # fmt: skip
-    s = train(loaded, opts, out)
+    s, loaded, _ = _sized_train(
+        micro_run, tmp_path / "b", monkeypatch, [12, 6], steps=12, overrun={12}, output=out
+    )
     assert _resizes(tmp_path / "b") == [("warm", 3, 12, 12), ("overrun", 5, 12, 6)]
     assert (s.stopped, s.global_step, s.epochs) == ("completed", 6, 2)
     b = loaded.preset.train.batch_size
