@@ -29,6 +29,12 @@ augment:
   world: {rotation: [-0.785, 0.785], flip_y: 0.5, scale: [0.95, 1.05]}
 infer:
   batch_size: 4
+  # each frame also seen mirrored (y -> -y), boxes merged by 3D WBF (synth-tiny's default),
+  # for twice the inference time. Chosen on world seed 2 (used for no report), with round 13's
+  # 110-minute checkpoints of training seed 2: vehicle APH L2 at [30, 50) / 50+ m 0.747 ->
+  # 0.781 / 0.649 -> 0.689 for the full model, 0.710 -> 0.718 / 0.639 -> 0.652 for LiDAR-only
+  # (benchmarks/results/synth-fusion-r14.jsonl; --tta identity turns it off)
+  tta: {views: flip_y}
 source:
   name: synth
   config:
