@@ -145,6 +145,32 @@ def test_infer_with_a_checkpoint_of_another_model(run, tmp_path):
     assert r.exit_code == 2 and "--format 'nuscenes'" in r.stderr
 
 
+def test_infer_says_when_last_pt_is_further_trained_than_the_best_pt_it_takes(run, tmp_path):
+    from aydiv_cli.checkpoint import save_checkpoint
+    from aydiv_cli.model.checkpoints import peek_step
+
+    _, cache, loaded = run
+    rd = RunDir(tmp_path / "run")
+    rd.write_preset(loaded)
+    state = fresh_checkpoint(loaded, rd.best_checkpoint, seed=3)
+    best = {**state, "global_step": 4, "best": {"name": "mAPH_L2", "value": 0.25, "epoch": 1}}
+    save_checkpoint(rd.best_checkpoint, best)
+    save_checkpoint(rd.last_checkpoint, {**state, "global_step": 9})
+    assert peek_step(rd.last_checkpoint) == 9 and peek_step(tmp_path / "none.pt") is None
+    args = ("infer", "--run", rd.path, "--cache-dir", cache, "--workers", "0", "--tta", "identity")
+    r = invoke(*args, "--out", tmp_path / "a.parquet")
+    assert r.exit_code == 0, r.stderr[-3000:]
+    assert "using best.pt (step 4, mAPH_L2 0.2500 at validation); last.pt is 5 steps further" in (
+        " ".join(r.stderr.split())
+    )
+    assert read_predictions(tmp_path / "a.parquet")[1]["checkpoint_step"] == "4"
+    save_checkpoint(rd.last_checkpoint, {**state, "global_step": 4})  # the same state: no word
+    r = invoke(*args, "--out", tmp_path / "b.parquet")
+    assert r.exit_code == 0 and "further" not in r.stderr
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert peek_step(tmp_path / "junk.pt") is None
+
+
 def test_bev_canvas_orientation():
     c = BevCanvas((0, -20, -1, 40, 20, 3), 400)
     assert (c.width, c.height) == (400, 400)

@@ -86,11 +86,14 @@ def infer_run(
     role = split or p.eval.split
     cache_split = M.resolve_split(loaded, role)
     dev = resolve_device(device)
-    if checkpoint is None:
+    chosen = checkpoint is None
+    if chosen:
         checkpoint = rundir.best_checkpoint
         if not checkpoint.is_file():
             checkpoint = rundir.last_checkpoint
     ckpt = C.read(checkpoint)
+    if chosen and checkpoint == rundir.best_checkpoint:
+        note_later_last(rundir, ckpt, out)
     cache = ensure_split(loaded, cache_dir, cache_split, out, str(rundir.preset_file))
     model = build_detector(loaded)
     C.load_model_state(model, ckpt, checkpoint, p, p.model)
@@ -131,6 +134,28 @@ def infer_run(
     write_predictions(target, res.table, meta)
     return RunInference(
         res, loaded, cache, role, cache_split, checkpoint, ckpt, target, dev, done_tta
+    )
+
+
+def note_later_last(rundir: RunDir, best: dict, out: Output) -> None:
+    """Say so when the run's last.pt is further trained than the best.pt that inference
+    takes by default: a later validation scored lower, or the run stopped (budget, Ctrl-C)
+    after its last validation, so those steps were never scored."""
+    from aydiv_cli.model import checkpoints as C
+
+    step, last = best.get("global_step"), C.peek_step(rundir.last_checkpoint)
+    if not isinstance(step, int) or last is None or last <= step:
+        return
+    val = best.get("best") or {}
+    scored = (
+        f", {val['name']} {val['value']:.4f} at validation"
+        if isinstance(val.get("value"), int | float) and val.get("name")
+        else ""
+    )
+    out.info(
+        f"  using {rundir.best_checkpoint.name} (step {step}{scored}); "
+        f"{rundir.last_checkpoint.name} is {last - step} steps further: "
+        f"--checkpoint {rundir.last_checkpoint} predicts with those weights"
     )
 
 

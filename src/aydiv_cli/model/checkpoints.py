@@ -18,6 +18,7 @@ A checkpoint is a plain dict (loads with `weights_only=True`, see `aydiv_cli.che
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +113,18 @@ def read(path: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
         )
     check_fields(ckpt, path, resume)
     return ckpt
+
+
+def peek_step(path: str | os.PathLike) -> int | None:
+    """A checkpoint's `global_step`, its tensors left unread (memory-mapped, unhashed): a
+    look for a message, never a load. None when the file is missing, of the old
+    serialisation or unreadable."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError):
+        return None
+    step = state.get("global_step") if isinstance(state, dict) else None
+    return step if isinstance(step, int) else None
 
 
 def epoch_file(directory: Path, epoch: int) -> Path:
