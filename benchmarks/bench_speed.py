@@ -114,6 +114,12 @@ class PartTimer:
     def timed(self, name: str, fn, *a, **k):
         return self.part(name, fn)(*a, **k)
 
+    def restore(self) -> None:
+        """Put back what `wrap` replaced (modules stay patched otherwise)."""
+        while self._undo:
+            owner, name, fn = self._undo.pop()
+            setattr(owner, name, fn)
+
 
 def _api():
     """(load, build_detector, builder_for, resolve_split) of whichever tree is on the path:
