@@ -12,7 +12,8 @@ steps one `window` line: wall and main-process CPU seconds a step, each part's e
 CPU seconds a step (`rest`: the backward pass, the optimiser and everything outside the
 timed parts), the process's resident memory, and the tensors Python holds (count and MB,
 from `gc`: a leak of tensors shows there, glibc keeping freed buffers does not). Then a
-`growth` line: each part's last window over its first. Run two variants side by side with
+`growth` line: each part's mean over the last (up to) three windows over its mean over the
+first three. Run two variants side by side with
 the same seed and they read the same frames in the same order, so a part that grows in
 one and not the other grows for the process's own reasons, not the data's.
 """
@@ -28,6 +29,7 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from statistics import fmean
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_speed import PartTimer  # noqa: E402
@@ -112,20 +114,17 @@ def main(argv=None) -> int:
     k = min(3, len(windows) // 2)
     if k:
         head, tail = windows[:k], windows[-k:]
-
-        def mean(ws, key, part=None):
-            vals = [w["parts_cpu_s_per_step"][part] if part else w[key] for w in ws]
-            return sum(vals) / len(vals)
-
-        parts = head[0]["parts_cpu_s_per_step"]
-        ratio = {p: round(mean(tail, None, p) / mean(head, None, p), 3)
-                 for p in parts if mean(head, None, p) > 0}  # fmt: skip
+        ends = (head, tail)
+        part_mean = {
+            p: [fmean(w["parts_cpu_s_per_step"][p] for w in ws) for ws in ends]
+            for p in head[0]["parts_cpu_s_per_step"]
+        }
         rec = {
             "kind": "growth", "variant": args.variant, "preset": args.preset, "sets": sets,
-            "windows": k, "steps": [[ws[0]["step"], ws[-1]["step"]] for ws in (head, tail)],
-            "cpu_s_per_step": [round(mean(ws, "cpu_s_per_step"), 3) for ws in (head, tail)],
-            "rss_mb": [round(mean(ws, "rss_mb")) for ws in (head, tail)],
-            "last_over_first": ratio,
+            "windows": k, "steps": [[ws[0]["step"], ws[-1]["step"]] for ws in ends],
+            "cpu_s_per_step": [round(fmean(w["cpu_s_per_step"] for w in ws), 3) for ws in ends],
+            "rss_mb": [round(fmean(w["rss_mb"] for w in ws)) for ws in ends],
+            "last_over_first": {p: round(b / a, 3) for p, (a, b) in part_mean.items() if a > 0},
         }  # fmt: skip
         print(json.dumps(rec))
     return 0
